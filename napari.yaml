@@ -1,0 +1,4 @@
+name: napari-eht-vp
+display_name: EHT virtual particles
+contributions:
+  commands: []
