@@ -1,0 +1,325 @@
+"""Conversions between core objects and napari layer data (no Qt, no viewer).
+
+Everything here is plain data in, plain data out, so the reader, the writer, the sample
+data and the widgets share one definition of how a recording, a particle grid or a set of
+tracks looks as a napari layer:
+
+* Images carry ``metadata["eht_vp"] = {"fps", "pixel_size_um", "path"}`` and
+  ``scale = (1, µm/px, µm/px)`` so the viewer shows µm; the layer *data* stay in px.
+* Points and Shapes layers made by the plugin are 2-D (y, x) in px with
+  ``scale = (µm/px, µm/px)``; they are shown on every frame.
+* Tracks layers hold ``[track_id, frame, y_px, x_px]`` with every column of the tidy tracks
+  CSV (:data:`napari_eht_vp.core.tracks.TRACK_COLUMNS`) as features plus ``disp_um`` (the
+  displacement magnitude, µm) used for colouring.
+
+``metadata["eht_vp"]["role"]`` names what a layer is for ("roi", "pillars", "particles",
+"tracks", "pillar_tracks", "model", "residual"), so widgets can offer the right layers.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..core.errors import InputError, MetadataError
+from ..core.tracks import TRACK_COLUMNS, Tracks
+
+META = "eht_vp"
+
+#: colours used consistently by the widgets
+LEFT_PILLAR_COLOR = "#ff7f0e"
+RIGHT_PILLAR_COLOR = "#1f77b4"
+PARTICLE_COLOR = "#00e5ff"
+MODEL_COLOR = "#ff00ff"
+ROI_EDGE_COLOR = "#ffd700"
+
+LayerData = tuple[Any, dict, str]
+
+
+# -- metadata helpers ---------------------------------------------------------------------------
+def eht_meta(metadata: dict | None) -> dict:
+    """The plugin's sub-dictionary of a layer's metadata (empty dict when absent)."""
+    if not metadata:
+        return {}
+    out = metadata.get(META)
+    return dict(out) if isinstance(out, dict) else {}
+
+
+def with_meta(metadata: dict | None, **fields) -> dict:
+    """A copy of ``metadata`` with ``fields`` merged into its ``eht_vp`` entry."""
+    md = dict(metadata or {})
+    sub = eht_meta(md)
+    sub.update({k: v for k, v in fields.items()})
+    md[META] = sub
+    return md
+
+
+def physical_from_layer(metadata: dict | None, scale=None) -> tuple[float | None, float | None]:
+    """(fps, µm/px) of a layer: from its plugin metadata, else µm/px from a non-unit scale."""
+    sub = eht_meta(metadata)
+    fps = sub.get("fps")
+    px = sub.get("pixel_size_um")
+    if px is None and scale is not None:
+        s = np.asarray(scale, float)
+        if s.size >= 2 and np.isclose(s[-1], s[-2]) and not np.isclose(s[-1], 1.0):
+            px = float(s[-1])
+    return (float(fps) if fps else None), (float(px) if px else None)
+
+
+def spatial_scale(pixel_size_um: float | None, ndim: int) -> tuple[float, ...]:
+    """Layer scale: 1 for leading (time) axes, µm/px for the last two axes."""
+    p = float(pixel_size_um) if pixel_size_um else 1.0
+    return tuple([1.0] * (ndim - 2) + [p, p])
+
+
+# -- images -------------------------------------------------------------------------------------
+def video_layer_data(video, name: str | None = None) -> LayerData:
+    """Image layer data for a :class:`napari_eht_vp.core.video.Video` (lazy data kept)."""
+    data = video.data
+    name = name or (Path(video.path).stem if getattr(video, "path", None) else "recording")
+    meta = with_meta(
+        {}, fps=video.fps, pixel_size_um=video.pixel_size_um,
+        path=str(video.path) if getattr(video, "path", None) else None, role="image",
+    )
+    kwargs = {"name": name, "metadata": meta, "scale": spatial_scale(video.pixel_size_um, np.ndim(data))}
+    return data, kwargs, "image"
+
+
+def video_from_layer(data, metadata: dict | None, scale=None, fps=None, pixel_size_um=None):
+    """A core ``Video`` on an image layer's data (no copy), with fps and µm/px from the
+    layer (or the overrides given)."""
+    from ..core.video import Video
+
+    lfps, lpx = physical_from_layer(metadata, scale)
+    fps = fps if fps else lfps
+    pixel_size_um = pixel_size_um if pixel_size_um else lpx
+    arr = data
+    if np.ndim(arr) == 4 and np.shape(arr)[-1] in (3, 4):  # RGB(A) video: luminance
+        arr = np.asarray(arr, float)[..., :3] @ np.array([0.299, 0.587, 0.114])
+    if np.ndim(arr) != 3:
+        raise InputError(
+            f"The image layer has shape {np.shape(data)}; a recording must be a time series "
+            "(frames, y, x). Open the video as a stack or pick another layer."
+        )
+    video = Video.from_array(arr, fps=fps, pixel_size_um=pixel_size_um)
+    sub = eht_meta(metadata)
+    if sub.get("path"):
+        video.path = sub["path"]
+    return video
+
+
+# -- particles and pillars ---------------------------------------------------------------------
+def particles_layer_data(positions_px, track_id, row, col, pixel_size_um=None,
+                         name: str = "virtual particles") -> LayerData:
+    """Points layer data for virtual particles with ``id``/``row``/``col`` features."""
+    pos = np.asarray(positions_px, float).reshape(-1, 2)
+    features = {
+        "id": np.asarray(track_id, int).reshape(-1),
+        "row": np.asarray(row, int).reshape(-1),
+        "col": np.asarray(col, int).reshape(-1),
+    }
+    kwargs = {
+        "name": name, "features": features, "size": 4, "face_color": PARTICLE_COLOR,
+        "border_color": "black", "border_width": 0.1, "scale": spatial_scale(pixel_size_um, 2),
+        "metadata": with_meta({}, role="particles", pixel_size_um=pixel_size_um),
+        "feature_defaults": {"id": -1, "row": -1, "col": -1},
+    }
+    return pos, kwargs, "points"
+
+
+def particles_from_points(data, features) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(positions_px (N, 2), id, row, col) from a particles Points layer.
+
+    Points added by hand (id < 0 or missing) get fresh ids above the largest one, and
+    row = col = -1 (not on the grid).
+    """
+    pos = np.asarray(data, float)
+    if pos.ndim != 2 or pos.shape[0] == 0:
+        raise InputError("The virtual-particle layer is empty; generate a grid in Setup or add points.")
+    pos = pos[:, -2:]
+    n = pos.shape[0]
+
+    def col(name, default):
+        if features is not None and name in features and len(features[name]) == n:
+            return np.asarray(features[name], float)
+        return np.full(n, float(default))
+
+    ids = col("id", -1)
+    ids = np.where(np.isfinite(ids), ids, -1).astype(int)
+    row = np.nan_to_num(col("row", -1), nan=-1).astype(int)
+    colm = np.nan_to_num(col("col", -1), nan=-1).astype(int)
+    # duplicates (e.g. copy-pasted points) and missing ids become new ids
+    seen: set[int] = set()
+    next_id = int(ids.max()) + 1 if n else 0
+    next_id = max(next_id, 0)
+    for i in range(n):
+        if ids[i] < 0 or ids[i] in seen:
+            ids[i] = next_id
+            next_id += 1
+            row[i] = colm[i] = -1
+        seen.add(int(ids[i]))
+    return pos, ids, row, colm
+
+
+def pillar_layer_data(pillars: dict, pixel_size_um=None, name: str = "pillars") -> LayerData:
+    """Points layer for pillar points ``{"left": [[y, x], ...], "right": [...]}`` (px), with a
+    ``side`` feature ("left"/"right")."""
+    pts, side = [], []
+    for key in ("left", "right"):
+        for p in np.asarray(pillars.get(key, []), float).reshape(-1, 2):
+            pts.append(p)
+            side.append(key)
+    data = np.asarray(pts, float).reshape(-1, 2)
+    kwargs = {
+        "name": name, "features": {"side": np.asarray(side, dtype=object)},
+        "face_color": "side",
+        "face_color_cycle": [LEFT_PILLAR_COLOR, RIGHT_PILLAR_COLOR],
+        "size": 10, "symbol": "cross", "border_color": "white", "border_width": 0.05,
+        "scale": spatial_scale(pixel_size_um, 2),
+        "metadata": with_meta({}, role="pillars", pixel_size_um=pixel_size_um),
+        "feature_defaults": {"side": "left"},
+    }
+    return data, kwargs, "points"
+
+
+def pillars_from_points(data, features) -> dict:
+    """``{"left": [[y, x], ...], "right": [...]}`` (px) from a pillar Points layer.
+
+    Uses the ``side`` feature; without it, points left of the median x are left pillars.
+    """
+    pos = np.asarray(data, float)
+    if pos.ndim != 2 or pos.shape[0] < 2:
+        raise InputError("Place at least one point on each pillar top (two points) in the pillar layer.")
+    pos = pos[:, -2:]
+    side = None
+    if features is not None and "side" in features and len(features["side"]) == pos.shape[0]:
+        side = np.asarray([str(s).lower() for s in features["side"]])
+    if side is None or not ({"left", "right"} <= set(side)):
+        order = np.argsort(pos[:, 1])
+        side = np.empty(pos.shape[0], dtype=object)
+        half = pos.shape[0] // 2
+        side[order[:half]] = "left"
+        side[order[half:]] = "right"
+    out = {"left": pos[side == "left"].tolist(), "right": pos[side == "right"].tolist()}
+    if not out["left"] or not out["right"]:
+        raise InputError("The pillar layer needs at least one 'left' and one 'right' point.")
+    return out
+
+
+def roi_layer_data(polygon_yx, pixel_size_um=None, name: str = "ROI") -> LayerData:
+    """Shapes layer with one polygon (px)."""
+    poly = np.asarray(polygon_yx, float).reshape(-1, 2)
+    kwargs = {
+        "name": name, "shape_type": "polygon", "edge_color": ROI_EDGE_COLOR, "edge_width": 2,
+        "face_color": "transparent", "scale": spatial_scale(pixel_size_um, 2),
+        "metadata": with_meta({}, role="roi", pixel_size_um=pixel_size_um),
+    }
+    return [poly], kwargs, "shapes"
+
+
+def roi_from_shapes(data) -> np.ndarray:
+    """The ROI polygon (K, 2) px from a Shapes layer: its largest shape."""
+    shapes = [np.asarray(s, float)[:, -2:] for s in (data or []) if len(s) >= 3]
+    if not shapes:
+        raise InputError("The ROI layer has no polygon; press 'Suggest ROI' or draw one (at least 3 vertices).")
+
+    def area(p):
+        y, x = p[:, 0], p[:, 1]
+        return 0.5 * abs(np.dot(x, np.roll(y, 1)) - np.dot(y, np.roll(x, 1)))
+
+    return max(shapes, key=area)
+
+
+# -- tracks -------------------------------------------------------------------------------------
+def tracks_layer_data(tracks: Tracks, name: str = "VP tracks", role: str = "tracks",
+                      colormap: str = "turbo", extra_meta: dict | None = None) -> LayerData:
+    """Tracks layer data with every per-frame quantity as a feature, coloured by the
+    displacement magnitude ``disp_um`` (µm)."""
+    data, features = tracks.to_napari()
+    features = dict(features)
+    features["disp_um"] = np.hypot(features["disp_par_um"], features["disp_perp_um"])
+    meta = with_meta(
+        {}, role=role, fps=tracks.fps, pixel_size_um=tracks.pixel_size_um,
+        axis_yx=np.asarray(tracks.axis_yx, float).tolist(), reference_frame=int(tracks.reference_frame),
+        **(extra_meta or {}),
+    )
+    kwargs = {
+        "name": name, "features": features, "color_by": "disp_um", "colormap": colormap,
+        "tail_length": 10, "tail_width": 2, "head_length": 0,
+        "scale": spatial_scale(tracks.pixel_size_um, 3), "metadata": meta,
+    }
+    return data, kwargs, "tracks"
+
+
+def tracks_from_layer(data, features=None, metadata=None, scale=None) -> Tracks:
+    """A core :class:`Tracks` from napari Tracks layer data ``[id, t, y, x]``.
+
+    fps, µm/px, axis and reference frame come from the plugin metadata (µm/px falls back to
+    the layer scale); row/col/quality from the features when present. Every track must cover
+    every frame (as the tidy tracks CSV requires).
+    """
+    arr = np.asarray(data, float)
+    if arr.ndim != 2 or arr.shape[1] != 4:
+        raise InputError(f"Only 2-D tracks ([id, t, y, x]) can be saved as a tracks CSV; got columns {arr.shape}.")
+    sub = eht_meta(metadata)
+    fps, px = physical_from_layer(metadata, scale)
+    if not fps:
+        raise MetadataError("The tracks layer has no frame rate; set fps in Setup (or the layer metadata 'eht_vp').")
+    if not px:
+        raise MetadataError("The tracks layer has no pixel size; set µm/px in Setup or the layer scale.")
+    ids = arr[:, 0].astype(int)
+    frames = np.rint(arr[:, 1]).astype(int)
+    uid = np.unique(ids)
+    t0 = frames.min()
+    T = int(frames.max() - t0) + 1
+    pos = np.full((T, uid.size, 2), np.nan)
+    j = np.searchsorted(uid, ids)
+    pos[frames - t0, j] = arr[:, 2:4]
+    if np.isnan(pos).any():
+        raise InputError("Some tracks do not cover every frame; the tracks CSV needs every particle in every frame.")
+
+    def per_track(name, default, dtype):
+        if features is None or name not in features or len(features[name]) != arr.shape[0]:
+            return np.full(uid.size, default, dtype=dtype)
+        out = np.full(uid.size, default, dtype=dtype)
+        out[j] = np.asarray(features[name], dtype=dtype)
+        return out
+
+    return Tracks(
+        positions_px=pos, track_id=uid, row=per_track("row", -1, int), col=per_track("col", -1, int),
+        fps=fps, pixel_size_um=px, axis_yx=np.asarray(sub.get("axis_yx", (0.0, 1.0)), float),
+        reference_frame=int(sub.get("reference_frame", 0) or 0) - int(t0),
+        quality=per_track("quality", 1.0, float),
+    )
+
+
+# -- points CSV ---------------------------------------------------------------------------------
+POINT_BASE_COLUMNS = ("point", "y_px", "x_px", "y_um", "x_um")
+
+
+def points_table(data, features=None, pixel_size_um=None) -> dict[str, np.ndarray]:
+    """Columns of the points CSV: ``point, [frame,] y_px, x_px, y_um, x_um`` + features."""
+    arr = np.asarray(data, float)
+    arr = arr.reshape(-1, arr.shape[-1] if arr.ndim == 2 else 2)
+    n = arr.shape[0]
+    px = float(pixel_size_um) if pixel_size_um else np.nan
+    out: dict[str, np.ndarray] = {"point": np.arange(n)}
+    if arr.shape[1] >= 3:
+        out["frame"] = arr[:, -3]
+    out["y_px"], out["x_px"] = arr[:, -2], arr[:, -1]
+    out["y_um"], out["x_um"] = arr[:, -2] * px, arr[:, -1] * px
+    if features is not None:
+        for k in features:
+            if k in out:
+                continue
+            v = np.asarray(features[k])
+            if len(v) == n:
+                out[str(k)] = v
+    return out
+
+
+def role_of(layer) -> str | None:
+    """The plugin role of a napari layer ("roi", "pillars", "particles", "tracks", ...)."""
+    return eht_meta(getattr(layer, "metadata", None)).get("role")

@@ -1,0 +1,213 @@
+"""Plot dock: tissue force and the displacement of selected particles over time, beat
+markers, and a per-beat metrics table (matplotlib ``FigureCanvasQTAgg``).
+
+It only draws plain data handed to it (``Tracks``, ``ForceTrace``, arrays); nothing is
+computed here beyond selecting columns. A vertical line follows the viewer's current frame.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from qtpy.QtCore import Qt
+from qtpy.QtWidgets import (
+    QAbstractItemView, QHeaderView, QLabel, QSizePolicy, QSplitter, QTableWidget, QTableWidgetItem,
+    QVBoxLayout, QWidget,
+)
+
+
+def _qt_figure(n_rows: int, height_in: float = 5.0):
+    from matplotlib.backends.backend_qtagg import FigureCanvasQTAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(5.0, height_in), dpi=90, layout="constrained")
+    canvas = FigureCanvasQTAgg(fig)
+    axes = fig.subplots(n_rows, 1, sharex=True, squeeze=False)[:, 0]
+    return fig, canvas, list(axes)
+
+
+def style_axes_dark(fig, axes):
+    """napari-like dark styling for a matplotlib figure."""
+    bg, fg = "#262930", "#d0d0d0"
+    fig.set_facecolor(bg)
+    for ax in axes:
+        ax.set_facecolor("#1c1e23")
+        for spine in ax.spines.values():
+            spine.set_color("#5a5f6a")
+        ax.tick_params(colors=fg, labelsize=8)
+        ax.xaxis.label.set_color(fg)
+        ax.yaxis.label.set_color(fg)
+        ax.title.set_color(fg)
+
+
+class PlotDock(QWidget):
+    """Force, ∥ and ⊥ displacement of the selected particles, beat markers, metrics table.
+
+    Methods (all main-thread, plain data):
+    ``set_run(tracks, force=None, markers_s=None, metrics=None)``,
+    ``set_selection(track_ids)``, ``set_model_force(time_s, force_uN, label)``,
+    ``set_frame(t)``.
+    """
+
+    def __init__(self, napari_viewer=None, parent=None):
+        super().__init__(parent)
+        self.viewer = napari_viewer
+        self.fig, self.canvas, self.axes = _qt_figure(3)
+        style_axes_dark(self.fig, self.axes)
+        self.canvas.setSizePolicy(QSizePolicy.Policy.Expanding, QSizePolicy.Policy.Expanding)
+        self.canvas.setMinimumHeight(320)
+        self.table = QTableWidget(0, 0)
+        self.table.setEditTriggers(QAbstractItemView.EditTrigger.NoEditTriggers)
+        self.table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.ResizeToContents)
+        self.table.setMinimumHeight(90)
+        self.caption = QLabel("Run tracking to see force and displacement.")
+        self.caption.setWordWrap(True)
+        split = QSplitter(Qt.Orientation.Vertical)
+        split.addWidget(self.canvas)
+        split.addWidget(self.table)
+        split.setStretchFactor(0, 4)
+        split.setStretchFactor(1, 1)
+        lay = QVBoxLayout(self)
+        lay.setContentsMargins(2, 2, 2, 2)
+        lay.addWidget(self.caption)
+        lay.addWidget(split, 1)
+        self.tracks = None
+        self.force = None
+        self.markers_s: dict = {}
+        self.metrics = None
+        self.selection: np.ndarray | None = None
+        self.model_force = None
+        self._cursor_lines = []
+        if napari_viewer is not None:
+            napari_viewer.dims.events.current_step.connect(self._on_step)
+            self.destroyed.connect(lambda *_: _safe_disconnect(napari_viewer.dims.events.current_step, self._on_step))
+        self.setMinimumWidth(360)
+
+    # -- data in ----------------------------------------------------------------------------------
+    def set_run(self, tracks, force=None, markers_s: dict | None = None, metrics=None):
+        self.tracks, self.force = tracks, force
+        self.markers_s = dict(markers_s or {})
+        self.metrics = metrics
+        self.redraw()
+        self.fill_table(metrics)
+
+    def set_selection(self, track_ids):
+        self.selection = None if track_ids is None else np.asarray(track_ids, int)
+        self.redraw()
+
+    def set_model_force(self, time_s, force_uN, label: str = "model"):
+        self.model_force = None if time_s is None else (np.asarray(time_s), np.asarray(force_uN), label)
+        self.redraw()
+
+    def set_frame(self, t: int):
+        if self.tracks is None:
+            return
+        x = t / self.tracks.fps
+        for line in self._cursor_lines:
+            line.set_xdata([x, x])
+        self.canvas.draw_idle()
+
+    def _on_step(self, event=None):
+        try:
+            step = self.viewer.dims.current_step
+            if len(step) >= 3:
+                self.set_frame(int(step[0]))
+        except RuntimeError:  # widget deleted
+            pass
+
+    # -- drawing -----------------------------------------------------------------------------------
+    def selected_index(self) -> np.ndarray:
+        """Column indices (into the Tracks) of the selected particles."""
+        if self.tracks is None:
+            return np.zeros(0, int)
+        if self.selection is None or self.selection.size == 0:
+            return np.zeros(0, int)
+        return np.flatnonzero(np.isin(self.tracks.track_id, self.selection))
+
+    def redraw(self):
+        ax_f, ax_par, ax_perp = self.axes
+        for ax in self.axes:
+            ax.clear()
+        self._cursor_lines = []
+        tr = self.tracks
+        if tr is None:
+            self.canvas.draw_idle()
+            return
+        t = tr.time_s
+        # force (or pillar deflection when the stiffness is unknown)
+        if self.force is not None:
+            if self.force.has_force:
+                ax_f.plot(self.force.time_s, self.force.force_uN, color="#e8e8e8", lw=1.5, label="tissue (measured)")
+                ax_f.plot(self.force.time_s, self.force.force_left_uN, color="#ff7f0e", lw=0.8, alpha=0.7, label="left")
+                ax_f.plot(self.force.time_s, self.force.force_right_uN, color="#1f77b4", lw=0.8, alpha=0.7, label="right")
+                ax_f.set_ylabel("force (µN)")
+            else:
+                ax_f.plot(self.force.time_s, self.force.deflection_left_um, color="#ff7f0e", lw=1, label="left")
+                ax_f.plot(self.force.time_s, self.force.deflection_right_um, color="#1f77b4", lw=1, label="right")
+                ax_f.set_ylabel("deflection (µm)")
+        else:
+            ax_f.text(0.5, 0.5, "no pillar points: no force", ha="center", va="center",
+                      transform=ax_f.transAxes, color="#a0a0a0")
+        if self.model_force is not None:
+            mt, mf, label = self.model_force
+            ax_f.plot(mt, mf, color="#ff00ff", lw=1.2, ls="--", label=label)
+        ax_f.set_title("tissue force" if (self.force is not None and self.force.has_force) else "pillars", fontsize=9)
+        # displacements
+        disp = tr.displacement_um
+        par, perp = tr.split(disp)
+        sel = self.selected_index()
+        for ax, comp, name in ((ax_par, par, "∥ displacement (µm)"), (ax_perp, perp, "⊥ displacement (µm)")):
+            lo, med, hi = np.percentile(comp, [10, 50, 90], axis=1)
+            ax.fill_between(t, lo, hi, color="#00e5ff", alpha=0.15, lw=0, label="all 10–90 %")
+            ax.plot(t, med, color="#00e5ff", lw=1, label="all (median)")
+            for j, idx in enumerate(sel[:12]):
+                ax.plot(t, comp[:, idx], lw=1, label=f"#{tr.track_id[idx]}" if j < 6 else None)
+            ax.set_ylabel(name, fontsize=8)
+        ax_perp.set_xlabel("time (s)")
+        for ax in self.axes:
+            for name, style in (("onset", ":"), ("peak", "--")):
+                for x in np.asarray(self.markers_s.get(name, []), float):
+                    ax.axvline(x, color="#ffd700", lw=0.7, ls=style, alpha=0.8)
+            self._cursor_lines.append(ax.axvline(0.0, color="#ffffff", lw=0.6, alpha=0.6))
+        for ax in self.axes:
+            if ax.lines:
+                ax.legend(fontsize=7, loc="upper right", framealpha=0.3, labelcolor="#d0d0d0", facecolor="#262930")
+        style_axes_dark(self.fig, self.axes)
+        n_sel = len(sel)
+        self.caption.setText(
+            f"{tr.n_tracks} particles, {tr.n_frames} frames at {tr.fps:g} fps"
+            + (f"; {n_sel} selected" if n_sel else "; select particles in the particle layer to plot them")
+        )
+        self._on_step()
+        self.canvas.draw_idle()
+
+    def fill_table(self, metrics):
+        """Show a per-beat metrics table (DataFrame or dict of columns)."""
+        if metrics is None:
+            self.table.setRowCount(0)
+            self.table.setColumnCount(0)
+            return
+        if hasattr(metrics, "to_dict") and hasattr(metrics, "columns"):
+            cols = {str(c): np.asarray(metrics[c]) for c in metrics.columns}
+        else:
+            cols = {str(k): np.atleast_1d(np.asarray(v)) for k, v in dict(metrics).items()}
+        names = list(cols)
+        n = max((len(v) for v in cols.values()), default=0)
+        self.table.setColumnCount(len(names))
+        self.table.setRowCount(n)
+        self.table.setHorizontalHeaderLabels(names)
+        for j, name in enumerate(names):
+            for i, v in enumerate(cols[name]):
+                self.table.setItem(i, j, QTableWidgetItem(_fmt(v)))
+
+
+def _fmt(v) -> str:
+    if isinstance(v, (float, np.floating)):
+        return "" if not np.isfinite(v) else f"{v:.4g}"
+    return str(v)
+
+
+def _safe_disconnect(emitter, cb):
+    try:
+        emitter.disconnect(cb)
+    except Exception:  # noqa: BLE001
+        pass

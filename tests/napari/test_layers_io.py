@@ -1,0 +1,155 @@
+"""Reader, writer and layer conversions (no viewer needed)."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from napari_eht_vp._napari import _layers as L
+from napari_eht_vp._napari.reader import get_reader
+from napari_eht_vp._napari.writer import write_points, write_tracks
+from napari_eht_vp.core.errors import InputError, MetadataError
+from napari_eht_vp.core.tracks import Tracks
+
+
+def _tracks(T=8, N=5, seed=0):
+    rng = np.random.default_rng(seed)
+    rest = rng.uniform(10, 90, (N, 2))
+    t = np.arange(T)[:, None, None]
+    pos = rest[None] + np.array([0.2, -1.5])[None, None] * np.sin(np.pi * t / T) + rng.normal(0, 0.01, (T, N, 2))
+    return Tracks(positions_px=pos, track_id=np.arange(N) * 3 + 1, row=np.arange(N) % 2, col=np.arange(N) // 2,
+                  fps=25.0, pixel_size_um=1.6, axis_yx=[0.1, 0.995], reference_frame=0,
+                  quality=np.linspace(0.2, 1, N))
+
+
+def _layer_attrs(kwargs):
+    return {"features": pd.DataFrame(kwargs["features"]), "metadata": kwargs["metadata"], "scale": kwargs["scale"],
+            "name": kwargs["name"]}
+
+
+def test_tracks_layer_round_trip_keeps_everything():
+    tr = _tracks()
+    data, kwargs, kind = L.tracks_layer_data(tr)
+    assert kind == "tracks"
+    assert data.shape == (tr.n_frames * tr.n_tracks, 4)
+    assert np.all(np.diff(data[:, 0]) >= 0)  # sorted by id
+    assert kwargs["scale"] == (1.0, 1.6, 1.6)
+    disp = np.hypot(kwargs["features"]["disp_par_um"], kwargs["features"]["disp_perp_um"])
+    np.testing.assert_allclose(kwargs["features"]["disp_um"], disp)
+    back = L.tracks_from_layer(data, pd.DataFrame(kwargs["features"]), kwargs["metadata"], kwargs["scale"])
+    np.testing.assert_allclose(back.positions_px, tr.positions_px)
+    np.testing.assert_array_equal(back.track_id, tr.track_id)
+    np.testing.assert_array_equal(back.row, tr.row)
+    np.testing.assert_array_equal(back.col, tr.col)
+    np.testing.assert_allclose(back.quality, tr.quality)
+    np.testing.assert_allclose(back.axis_yx, tr.axis_yx)
+    assert back.fps == 25.0 and back.pixel_size_um == 1.6
+
+
+def test_tracks_writer_reader_round_trip(tmp_path):
+    tr = _tracks()
+    data, kwargs, _ = L.tracks_layer_data(tr)
+    out = write_tracks(str(tmp_path / "tracks"), data, _layer_attrs(kwargs))
+    assert out == [str(tmp_path / "tracks.csv")]
+    df = pd.read_csv(out[0])
+    assert list(df.columns)[:4] == ["track_id", "row", "col", "frame"]
+    assert len(df) == tr.n_frames * tr.n_tracks
+    np.testing.assert_allclose(df["x_um"], df["x_px"] * 1.6, atol=1e-5)
+    reader = get_reader(out[0])
+    assert reader is not None
+    [(data2, kwargs2, kind2)] = reader(out[0])
+    assert kind2 == "tracks"
+    np.testing.assert_allclose(data2, data, atol=1e-6)
+    back = L.tracks_from_layer(data2, kwargs2["features"], kwargs2["metadata"], kwargs2["scale"])
+    np.testing.assert_allclose(back.positions_px, tr.positions_px, atol=1e-6)
+    assert back.fps == pytest.approx(25.0) and back.pixel_size_um == pytest.approx(1.6)
+    np.testing.assert_allclose(back.quality, tr.quality, atol=1e-4)
+
+
+def test_tracks_writer_needs_fps_and_complete_tracks(tmp_path):
+    tr = _tracks()
+    data, kwargs, _ = L.tracks_layer_data(tr)
+    attrs = _layer_attrs(kwargs)
+    attrs["metadata"] = {}
+    with pytest.raises(MetadataError, match="frame rate"):
+        write_tracks(str(tmp_path / "x.csv"), data, attrs)
+    with pytest.raises(InputError, match="every frame"):
+        write_tracks(str(tmp_path / "x.csv"), data[1:], _layer_attrs(kwargs))
+
+
+def test_points_writer_reader_round_trip(tmp_path):
+    data, kwargs, _ = L.particles_layer_data([[10.5, 20.25], [30, 40], [50, 60]], [0, 1, 7], [0, 0, 1], [0, 1, 0],
+                                             pixel_size_um=2.0)
+    out = write_points(str(tmp_path / "vps.csv"), data, _layer_attrs(kwargs))
+    df = pd.read_csv(out[0])
+    assert list(df.columns) == ["point", "y_px", "x_px", "y_um", "x_um", "id", "row", "col"]
+    np.testing.assert_allclose(df["y_um"], [21.0, 60.0, 100.0])
+    [(d2, k2, kind)] = get_reader(out[0])(out[0])
+    assert kind == "points"
+    np.testing.assert_allclose(d2, data)
+    assert k2["metadata"]["eht_vp"]["role"] == "particles"
+    assert k2["scale"] == (2.0, 2.0)
+    pos, ids, row, col = L.particles_from_points(d2, k2["features"])
+    np.testing.assert_array_equal(ids, [0, 1, 7])
+
+    pdata, pk, _ = L.pillar_layer_data({"left": [[50, 10]], "right": [[52, 200], [48, 201]]}, 2.0)
+    out = write_points(str(tmp_path / "pillars.csv"), pdata, _layer_attrs(pk))
+    [(d3, k3, _)] = get_reader(out[0])(out[0])
+    pil = L.pillars_from_points(d3, k3["features"])
+    assert pil == {"left": [[50.0, 10.0]], "right": [[52.0, 200.0], [48.0, 201.0]]}
+
+
+def test_particles_from_points_gives_new_ids_to_added_points():
+    pos, ids, row, col = L.particles_from_points(
+        [[1, 1], [2, 2], [3, 3], [4, 4]], {"id": [5, 6, np.nan, 5], "row": [0, 0, np.nan, 0], "col": [0, 1, np.nan, 0]})
+    np.testing.assert_array_equal(ids, [5, 6, 7, 8])
+    np.testing.assert_array_equal(row, [0, 0, -1, -1])
+
+
+def test_pillars_without_side_feature_split_by_x():
+    pil = L.pillars_from_points([[5, 300], [6, 20]], None)
+    assert pil == {"left": [[6.0, 20.0]], "right": [[5.0, 300.0]]}
+    with pytest.raises(InputError):
+        L.pillars_from_points([[5, 300]], None)
+
+
+def test_roi_from_shapes_takes_largest_polygon():
+    small = np.array([[0, 0], [0, 2], [2, 2.0]])
+    big = np.array([[0, 0], [0, 20], [10, 20], [10, 0.0]])
+    np.testing.assert_array_equal(L.roi_from_shapes([small, big]), big)
+    with pytest.raises(InputError, match="Suggest ROI"):
+        L.roi_from_shapes([])
+
+
+def test_reader_opens_tiff_with_metadata_and_rejects_others(tmp_path, textured_movie):
+    from napari_eht_vp.core.video import write_tiff
+
+    frames, _ = textured_movie
+    p = write_tiff(tmp_path / "movie.tif", frames, fps=40.0, pixel_size_um=1.25)
+    reader = get_reader(str(p))
+    assert reader is not None
+    [(data, kwargs, kind)] = reader(str(p))
+    assert kind == "image"
+    assert tuple(kwargs["scale"]) == (1.0, 1.25, 1.25)
+    assert kwargs["metadata"]["eht_vp"]["fps"] == pytest.approx(40.0)
+    np.testing.assert_array_equal(np.asarray(data[3]), frames[3])
+    # not ours: other CSVs, text files, missing paths
+    (tmp_path / "other.csv").write_text("a,b\n1,2\n")
+    (tmp_path / "notes.txt").write_text("hello")
+    assert get_reader(str(tmp_path / "other.csv")) is None
+    assert get_reader(str(tmp_path / "notes.txt")) is None
+    assert get_reader(str(tmp_path / "missing.tif")) is None
+    (tmp_path / "broken.tif").write_bytes(b"not a tiff at all")
+    assert get_reader(str(tmp_path / "broken.tif")) is None
+
+
+def test_reader_opens_run_folder(tmp_path):
+    from napari_eht_vp.core.rundir import ForceTrace, make_summary, write_run
+
+    tr = _tracks()
+    force = ForceTrace(tr.time_s, np.ones(tr.n_frames), np.ones(tr.n_frames), 2.0, 2.0)
+    run = write_run(tmp_path / "run", tr, force, make_summary("track", fps=25.0, pixel_size_um=1.6,
+                                                               axis_yx=tr.axis_yx.tolist(), reference_frame=0))
+    [(data, kwargs, kind)] = get_reader(str(run))(str(run))
+    assert kind == "tracks"
+    assert kwargs["metadata"]["eht_vp"]["run_dir"] == str(run)
+    np.testing.assert_allclose(data[:, 2:], L.tracks_layer_data(tr)[0][:, 2:], atol=1e-5)
