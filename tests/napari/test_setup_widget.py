@@ -1,0 +1,86 @@
+"""Setup widget: metadata, pillars, ROI, grid generation in a worker."""
+
+import numpy as np
+import pytest
+
+from napari_eht_vp._napari import _layers as L
+
+
+@pytest.fixture
+def viewer_with_movie(make_napari_viewer, textured_movie):
+    from napari_eht_vp.core.video import Video
+
+    frames, _ = textured_movie
+    viewer = make_napari_viewer()
+    data, kwargs, _ = L.video_layer_data(Video.from_array(frames, fps=50.0, pixel_size_um=2.0), name="movie")
+    viewer.add_image(data, **kwargs)
+    return viewer
+
+
+def test_params_form_round_trip(qtbot):
+    from napari_eht_vp._napari.widgets._common import ParamsForm
+    from napari_eht_vp.core.particles import GridParams
+
+    form = ParamsForm(GridParams(), advanced=("inset_px",))
+    qtbot.addWidget(form)
+    assert form.value() == GridParams()
+    form.editor("rows").setValue(7)
+    form.editor("cols").setValue(11)
+    form._fields["spacing_um"].none_box.setChecked(False)
+    form.editor("spacing_um").setValue(12.5)
+    form.editor("inset_px").setValue(3.0)
+    assert form.value() == GridParams(rows=7, cols=11, spacing_um=12.5, inset_px=3.0)
+    form.set_value(GridParams(rows=2, cols=3))
+    assert form.value() == GridParams(rows=2, cols=3)
+
+
+def test_setup_prefills_metadata_and_rescales(viewer_with_movie, qtbot):
+    from napari_eht_vp._napari.widgets.setup import SetupWidget
+
+    viewer = viewer_with_movie
+    w = SetupWidget(viewer)
+    qtbot.addWidget(w)
+    assert w.physical() == (50.0, 2.0)
+    w.set_pillars({"left": [[40, 5]], "right": [[40, 115]]})
+    w.pixel_size.setValue(2.5)
+    w.stiffness.setValue(1.5)
+    w.apply_metadata()
+    img = viewer.layers["movie"]
+    assert L.eht_meta(img.metadata)["pixel_size_um"] == 2.5
+    assert L.eht_meta(img.metadata)["pillar_stiffness_uN_per_um"] == 1.5
+    np.testing.assert_allclose(img.scale, (1, 2.5, 2.5))
+    np.testing.assert_allclose(viewer.layers["pillars"].scale, (2.5, 2.5))
+
+
+def test_setup_generates_grid_in_worker_and_keeps_edits(viewer_with_movie, qtbot):
+    from napari_eht_vp._napari.widgets.setup import SetupWidget
+    from napari_eht_vp.core.particles import GridParams
+
+    viewer = viewer_with_movie
+    w = SetupWidget(viewer)
+    qtbot.addWidget(w)
+    w.set_pillars({"left": [[40, 5]], "right": [[40, 115]]})
+    w.set_roi([[20, 15], [20, 105], [60, 105], [60, 15]])
+    w.grid_form.set_value(GridParams(rows=3, cols=6, inset_px=4))
+    w.generate_grid()
+    qtbot.waitUntil(lambda: not w.runner.running, timeout=10000)
+    assert w.runner.last_state == "done", w.runner.status.text()
+    layer = viewer.layers["virtual particles"]
+    assert len(layer.data) == 18
+    assert L.role_of(layer) == "particles"
+    pos, ids, row, col = w.particles()
+    assert set(row) == {0, 1, 2} and set(col) == set(range(6))
+    assert np.all((pos[:, 0] > 20) & (pos[:, 0] < 60) & (pos[:, 1] > 15) & (pos[:, 1] < 105))
+    # the user adds a point by hand: it gets a new id and row = col = -1
+    layer.add([[30.0, 50.0]])
+    pos, ids, row, col = w.particles()
+    assert len(ids) == 19 and len(set(ids)) == 19 and row[-1] == -1
+
+
+def test_setup_reports_missing_roi(viewer_with_movie, qtbot):
+    from napari_eht_vp._napari.widgets.setup import SetupWidget
+
+    w = SetupWidget(viewer_with_movie)
+    qtbot.addWidget(w)
+    assert w.generate_grid() is None
+    assert "ROI" in w.info.text()
