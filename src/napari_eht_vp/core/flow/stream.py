@@ -1,0 +1,270 @@
+"""Flow over a whole recording, streamed frame by frame, and the choice of the rest frame.
+
+* :func:`iter_flows` yields the flow of every frame, one at a time, reading frames lazily
+  from any (T, Y, X) array-like (numpy array, memmap, dask array, :class:`Video`), cropped to
+  a bounding box **before** anything else is done with them. Only two flows (the current and
+  the warm start) are alive at any time.
+* :func:`choose_reference_frame` picks a frame at rest (the quietest point of the longest quiet
+  stretch of a cheap motion signal) and warns with :class:`RestFrameWarning` when the
+  recording does not start at rest.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable, Iterator
+
+import cv2
+import numpy as np
+
+from ..errors import InputError
+from .compute import compute_flow
+from .opencv_backends import robust_range
+from .params import FlowParams
+from .sampling import check_bbox
+
+
+class RestFrameWarning(UserWarning):
+    """The recording does not start at rest (frame 0 is moving or displaced from rest)."""
+
+
+def _as_frames(frames):
+    """Underlying (T, Y, X) array-like (unwraps :class:`Video`-like objects with ``.data``)."""
+    if hasattr(frames, "data") and hasattr(frames, "n_frames") and not isinstance(frames, np.ndarray):
+        frames = frames.data
+    shape = getattr(frames, "shape", None)
+    if shape is None:
+        frames = np.asarray(frames)
+        shape = frames.shape
+    if len(shape) != 3:
+        raise InputError(f"Expected frames of shape (T, Y, X), got shape {tuple(shape)}; pick one channel "
+                         "and one z-plane when reading the video.")
+    if shape[0] < 1:
+        raise InputError("The recording has no frames.")
+    return frames, tuple(int(s) for s in shape)
+
+
+def _read(frames, t: int, box) -> np.ndarray:
+    y0, y1, x0, x1 = box
+    a = np.asarray(frames[t][y0:y1, x0:x1], dtype=np.float32)
+    if not np.isfinite(a).all():
+        raise InputError(f"Frame {t} contains NaN or infinite values; optical flow needs finite intensities.")
+    return np.ascontiguousarray(a)
+
+
+def iter_flows(frames, params: FlowParams | None = None, bbox=None, reference: int | None = None,
+               progress: Callable[[int, int], object] | None = None, *,
+               info: dict | None = None) -> Iterator[tuple[int, np.ndarray]]:
+    """Stream the flow of every frame of a recording.
+
+    Parameters
+    ----------
+    frames : (T, Y, X) array-like
+        Read one frame at a time (``frames[t]``); may be a memmap, dask array or ``Video``.
+    params : FlowParams
+        Backend and mode (``"reference"`` or ``"frame_to_frame"``).
+    bbox : (y0, y1, x0, x1), optional
+        Half-open box (px) the flow is computed on (e.g.
+        :func:`bbox_from_points(roi, shape, params.roi_margin_px) <bbox_from_points>`);
+        None = whole frame. Flows are in bbox coordinates.
+    reference : int, optional
+        Reference (rest) frame; default ``params.reference_frame``, and if that is None too
+        :func:`choose_reference_frame`. Ignored in ``frame_to_frame`` mode.
+    progress : callable(done, total), optional
+        Called after each flow; an exception raised there cancels the iteration.
+    info : dict, optional, keyword only
+        Filled with ``reference_frame``, ``value_range``, ``bbox``, ``mode``, ``method``,
+        ``iterations`` ({t: TV-L1 inner iterations}) and ``reference_info`` (when chosen
+        automatically).
+
+    Yields
+    ------
+    (t, flow) with flow (h, w, 2) float32 (dy, dx px) on the bbox grid.
+    Reference mode: flow from the reference frame r to t, in the order r, r+1, …, T−1,
+    r−1, …, 0 (flow(r) = 0); each solve is warm-started from the neighbouring frame's flow
+    (the first one on each side from a cold start). Frame-to-frame mode: flow from t−1 to t
+    on frame t−1's grid, for t = 1 … T−1, warm-started from the previous pair.
+    """
+    p = FlowParams() if params is None else params
+    if not isinstance(p, FlowParams):
+        raise InputError(f"iter_flows: params must be a FlowParams, got {type(p).__name__}.")
+    p.validate()
+    frames, shape = _as_frames(frames)
+    T = shape[0]
+    box = check_bbox(bbox, shape[1:])
+    record = info if info is not None else {}
+    record.update(mode=p.mode, method=p.method, bbox=box, iterations={})
+    if p.mode == "frame_to_frame":
+        if T < 2:
+            raise InputError("Frame-to-frame flow needs at least 2 frames.")
+        return _iter_frame_to_frame(frames, T, box, p, progress, record)
+    ref = reference if reference is not None else p.reference_frame
+    if ref is None:
+        ref, rinfo = choose_reference_frame(frames, box)
+        record["reference_info"] = rinfo
+    if not (isinstance(ref, (int, np.integer)) and 0 <= int(ref) < T):
+        raise InputError(f"Reference frame {ref!r} is not a frame index of this {T}-frame recording "
+                         f"(valid: 0 … {T - 1}).")
+    return _iter_reference(frames, T, box, int(ref), p, progress, record)
+
+
+def _value_range(img, params: FlowParams):
+    if params.method == "tvl1":
+        lo, hi = float(img.min()), float(img.max())
+        return (lo, hi if hi > lo else lo + 1.0)
+    return robust_range(img)
+
+
+def _iter_reference(frames, T, box, ref, p, progress, record):
+    record["reference_frame"] = ref
+    I0 = _read(frames, ref, box)
+    vr = _value_range(I0, p)
+    record["value_range"] = vr
+    done = 0
+    flow0 = np.zeros(I0.shape + (2,), np.float32)
+    done += 1
+    if progress is not None:
+        progress(done, T)
+    yield ref, flow0
+    for side in (range(ref + 1, T), range(ref - 1, -1, -1)):
+        prev = None
+        for t in side:
+            st = {}
+            flow = compute_flow(I0, _read(frames, t, box), p, init=prev, value_range=vr, info=st)
+            if "iterations" in st:
+                record["iterations"][t] = st["iterations"]
+            done += 1
+            if progress is not None:
+                progress(done, T)
+            yield t, flow
+            prev = flow
+
+
+def _iter_frame_to_frame(frames, T, box, p, progress, record):
+    prev_img = _read(frames, 0, box)
+    vr = _value_range(prev_img, p)
+    record["value_range"] = vr
+    prev = None
+    for t in range(1, T):
+        img = _read(frames, t, box)
+        st = {}
+        flow = compute_flow(prev_img, img, p, init=prev, value_range=vr, info=st)
+        if "iterations" in st:
+            record["iterations"][t] = st["iterations"]
+        if progress is not None:
+            progress(t, T - 1)
+        yield t, flow
+        prev, prev_img = flow, img
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Half-open (start, stop) runs of True in a 1-D boolean array."""
+    runs = []
+    t = 0
+    n = len(mask)
+    while t < n:
+        if mask[t]:
+            s = t
+            while t < n and mask[t]:
+                t += 1
+            runs.append((s, t))
+        else:
+            t += 1
+    return runs
+
+
+def motion_signal(frames, bbox=None, max_pixels: int = 16384) -> tuple[np.ndarray, np.ndarray, int]:
+    """Cheap motion signal of a recording.
+
+    Frames are cropped to ``bbox``, block-averaged (``cv2.INTER_AREA``) by an integer factor so
+    that at most ``max_pixels`` remain, and their own mean is subtracted (insensitive to global
+    flicker). Returns ``(m, stack, factor)``: m[t] = mean |S_t − S_{t−1}| (intensity units,
+    m[0] = m[1]) and the small stack S (T, h, w) float32.
+    """
+    frames, shape = _as_frames(frames)
+    box = check_bbox(bbox, shape[1:])
+    h, w = box[1] - box[0], box[3] - box[2]
+    f = max(1, int(math.ceil(math.sqrt(h * w / max_pixels))))
+    sh, sw = max(1, h // f), max(1, w // f)
+    T = shape[0]
+    stack = np.empty((T, sh, sw), np.float32)
+    for t in range(T):
+        a = _read(frames, t, box)
+        s = cv2.resize(a, (sw, sh), interpolation=cv2.INTER_AREA) if f > 1 else a
+        stack[t] = s - s.mean()
+    m = np.zeros(T)
+    if T > 1:
+        m[1:] = np.abs(np.diff(stack, axis=0)).mean(axis=(1, 2))
+        m[0] = m[1]
+    return m, stack, f
+
+
+def choose_reference_frame(frames, bbox=None, *, quiet_fraction: float = 0.25, min_run: int = 3,
+                           max_pixels: int = 16384, warn: bool = True) -> tuple[int, dict]:
+    """Pick a frame at rest: the quietest point of the longest quiet (diastolic) stretch.
+
+    Method: the motion signal m(t) (:func:`motion_signal`, mean absolute frame-to-frame
+    intensity change on a downsampled bbox) is smoothed by a 3-frame running median. Frames
+    with m below ``low + quiet_fraction·(high − low)`` (low, high = 10th and 90th percentiles)
+    are quiet; runs of ≥ ``min_run`` quiet frames are candidate diastolic intervals (shorter runs
+    are turning points such as the peak of a contraction). The longest run (ties: the quieter)
+    wins; within it, the frame with the smallest motion (ties: nearest to the run centre) is
+    the reference. A second signal, the deviation d(t) = mean |S_t − S_ref| from the chosen
+    frame, tells whether frame 0 is displaced from rest.
+
+    Returns
+    -------
+    (index, info) with info keys: ``motion`` (T,), ``deviation`` (T,), ``threshold``,
+    ``intervals`` [(start, stop)], ``interval``, ``starts_at_rest``, ``downsample``,
+    ``active`` (False when no beats were detected: every frame is quiet).
+
+    Warns
+    -----
+    RestFrameWarning
+        when frame 0 is moving or its deviation from the rest frame is well above that of
+        the quiet frames (the recording starts mid-contraction). Pass the reference frame
+        explicitly (``FlowParams.reference_frame``) to silence it.
+    """
+    if not 0 < quiet_fraction < 1:
+        raise InputError(f"quiet_fraction must be in (0, 1), got {quiet_fraction!r}.")
+    m, stack, factor = motion_signal(frames, bbox, max_pixels)
+    T = len(m)
+    if T == 1:
+        return 0, dict(motion=m.tolist(), deviation=[0.0], threshold=0.0, intervals=[(0, 1)], interval=(0, 1),
+                       starts_at_rest=True, downsample=factor, active=False)
+    ms = m.copy()
+    if T >= 3:
+        padded = np.concatenate([m[:1], m, m[-1:]])
+        ms = np.median(np.stack([padded[:-2], padded[1:-1], padded[2:]]), axis=0)
+    low, high = np.percentile(ms, [10, 90])
+    noise = float(np.median(ms))
+    active = (high - low) > 0.5 * max(low, 1e-12)   # beats lift the motion well above its floor
+    thr = float(low + quiet_fraction * (high - low)) if active else float(ms.max())
+    quiet = ms <= thr
+    runs = [r for r in _runs(quiet) if r[1] - r[0] >= min(min_run, T)] or _runs(quiet)
+    best = max(runs, key=lambda r: (r[1] - r[0], -float(ms[r[0]:r[1]].mean())))
+    s, e = best
+    seg = ms[s:e]
+    centre = 0.5 * (s + e - 1)
+    idx = np.arange(s, e)
+    ref = int(idx[np.lexsort((np.abs(idx - centre), seg))][0])
+    dev = np.abs(stack - stack[ref]).mean(axis=(1, 2))
+    quiet_dev = dev[quiet]
+    d_low = float(np.percentile(quiet_dev, 50)) if quiet_dev.size else 0.0
+    d_high = float(np.percentile(dev, 95))
+    starts_at_rest = True
+    if active:
+        moving0 = ms[0] > thr or m[1] > thr
+        displaced0 = dev[0] > d_low + quiet_fraction * (d_high - d_low) and d_high > 2 * max(d_low, 1e-12)
+        starts_at_rest = not (moving0 or displaced0)
+    info = dict(motion=m.tolist(), deviation=dev.tolist(), threshold=thr, intervals=[tuple(map(int, r)) for r in runs],
+                interval=(int(s), int(e)), starts_at_rest=bool(starts_at_rest), downsample=int(factor),
+                active=bool(active), noise_level=noise)
+    if warn and not starts_at_rest:
+        warnings.warn(
+            f"The recording does not start at rest (frame 0 is {'moving' if ms[0] > thr else 'displaced'}; "
+            f"quiet level {low:.3g}, frame-0 motion {m[1]:.3g}). Using frame {ref} (quietest point of the "
+            f"diastolic interval {s}–{e - 1}) as the reference; set FlowParams.reference_frame to override.",
+            RestFrameWarning, stacklevel=2)
+    return ref, info

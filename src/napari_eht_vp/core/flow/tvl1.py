@@ -1,0 +1,352 @@
+"""Dense TV-L1 optical flow, accelerated with numba.
+
+Algorithm (Zach, Pock, Bischof 2007, in the formulation of Sánchez Pérez, Meinhardt-Llopis,
+Facciolo, "TV-L1 optical flow estimation", IPOL 2013). The energy::
+
+    E(u) = Σ |∇u_y| + |∇u_x| + λ |I1(x + u) − I0(x)|
+
+is minimised coarse to fine on an image pyramid (``n_scales`` levels, scale step
+``zoom_factor``, Gaussian smoothing before each downsampling). At each level, ``n_warps``
+times, I1 and its gradient are warped with the current flow u0 by bicubic interpolation and
+the data term is linearised, ρ(u) = I1(x+u0) + ∇I1(x+u0)·(u − u0) − I0(x). The convex
+relaxation with an auxiliary field v (coupling weight θ) is then solved by alternating
+
+1. the point-wise thresholding step for v (λθ, ρ), and
+2. u = v + θ div p with the dual variables p updated by the projection
+   p ← (p + τ/θ ∇u) / (1 + τ/θ |∇u|),
+
+until the mean squared update of u is below ``epsilon²`` (or ``max_iterations``). After each
+warp the flow can be median-filtered (5×5) as OpenCV does; the median filter is not applied
+after the very last warp at full resolution, so the returned flow is a minimiser of the
+energy (a median of a smooth but curved field is biased by up to a few hundredths of a
+pixel).
+
+The two inner kernels (bicubic warp; the thresholding/projection iterations of one warp) are
+compiled with numba (``cache=True``: the first call in a fresh environment compiles for a few
+seconds, later processes load the cache).
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+from numba import njit
+
+from ..errors import InputError
+from .params import TVL1Params
+
+_GRAD_MIN = 1e-8
+
+
+@njit(cache=True, fastmath=True, nogil=True)
+def _cubic_weights(t):
+    # Keys cubic convolution kernel, a = -0.5 (Catmull–Rom), weights for offsets -1, 0, 1, 2
+    a = -0.5
+    t2 = t * t
+    t3 = t2 * t
+    w0 = a * (t3 - 2.0 * t2 + t)
+    w1 = (a + 2.0) * t3 - (a + 3.0) * t2 + 1.0
+    w2 = -(a + 2.0) * t3 + (2.0 * a + 3.0) * t2 - a * t
+    w3 = a * (-t3 + t2)
+    return w0, w1, w2, w3
+
+
+@njit(cache=True, fastmath=True, nogil=True)
+def warp_bicubic3(img, gy, gx, flow, out_img, out_gy, out_gx):
+    """Sample ``img``, ``gy``, ``gx`` (H, W) at (y + flow[..., 0], x + flow[..., 1]).
+
+    Bicubic (Keys, a = −0.5) interpolation, replicated borders. Where the target point lies
+    outside the image the warped gradients are set to 0 (the data term is switched off
+    there). Returns the number of such out-of-image pixels.
+    """
+    H, W = img.shape
+    n_out = 0
+    for i in range(H):
+        for j in range(W):
+            y = i + flow[i, j, 0]
+            x = j + flow[i, j, 1]
+            outside = y < 0.0 or y > H - 1.0 or x < 0.0 or x > W - 1.0
+            yf = math.floor(y)
+            xf = math.floor(x)
+            ty = y - yf
+            tx = x - xf
+            iy = int(yf)
+            ix = int(xf)
+            wy0, wy1, wy2, wy3 = _cubic_weights(ty)
+            wx0, wx1, wx2, wx3 = _cubic_weights(tx)
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            for a in range(4):
+                r = iy - 1 + a
+                if r < 0:
+                    r = 0
+                elif r > H - 1:
+                    r = H - 1
+                if a == 0:
+                    wy = wy0
+                elif a == 1:
+                    wy = wy1
+                elif a == 2:
+                    wy = wy2
+                else:
+                    wy = wy3
+                for b in range(4):
+                    c = ix - 1 + b
+                    if c < 0:
+                        c = 0
+                    elif c > W - 1:
+                        c = W - 1
+                    if b == 0:
+                        w = wy * wx0
+                    elif b == 1:
+                        w = wy * wx1
+                    elif b == 2:
+                        w = wy * wx2
+                    else:
+                        w = wy * wx3
+                    s0 += w * img[r, c]
+                    s1 += w * gy[r, c]
+                    s2 += w * gx[r, c]
+            out_img[i, j] = s0
+            if outside:
+                n_out += 1
+                out_gy[i, j] = 0.0
+                out_gx[i, j] = 0.0
+            else:
+                out_gy[i, j] = s1
+                out_gx[i, j] = s2
+    return n_out
+
+
+@njit(cache=True, fastmath=True, nogil=True)
+def tvl1_warp_iterations(I0, I1w, I1wy, I1wx, flow, p, lam_theta, theta, tau_theta, eps2, max_iter):
+    """Inner TV-L1 iterations for one warp (in place on ``flow`` (H, W, 2) and ``p`` (H, W, 4)).
+
+    ``flow[..., 0]`` = dy, ``flow[..., 1]`` = dx (px); ``p[..., 0:2]`` is the dual variable of
+    dy (components along y, x), ``p[..., 2:4]`` that of dx. Returns the number of iterations.
+    """
+    H, W = I0.shape
+    n = H * W
+    rho_c = np.empty((H, W), np.float32)
+    grad = np.empty((H, W), np.float32)
+    for i in range(H):
+        for j in range(W):
+            gy = I1wy[i, j]
+            gx = I1wx[i, j]
+            grad[i, j] = gy * gy + gx * gx
+            rho_c[i, j] = I1w[i, j] - gy * flow[i, j, 0] - gx * flow[i, j, 1] - I0[i, j]
+    it = 0
+    while it < max_iter:
+        it += 1
+        err = 0.0
+        # thresholding step and primal update u = v + theta * div p
+        for i in range(H):
+            for j in range(W):
+                gy = I1wy[i, j]
+                gx = I1wx[i, j]
+                g = grad[i, j]
+                u_y = flow[i, j, 0]
+                u_x = flow[i, j, 1]
+                rho = rho_c[i, j] + gy * u_y + gx * u_x
+                lg = lam_theta * g
+                if rho < -lg:
+                    dy = lam_theta * gy
+                    dx = lam_theta * gx
+                elif rho > lg:
+                    dy = -lam_theta * gy
+                    dx = -lam_theta * gx
+                elif g > _GRAD_MIN:
+                    f = -rho / g
+                    dy = f * gy
+                    dx = f * gx
+                else:
+                    dy = 0.0
+                    dx = 0.0
+                # divergence of the dual fields (backward differences, adjoint of the
+                # forward-difference gradient with Neumann boundary)
+                if i == 0:
+                    d0 = p[i, j, 0]
+                    d2 = p[i, j, 2]
+                elif i == H - 1:
+                    d0 = -p[i - 1, j, 0]
+                    d2 = -p[i - 1, j, 2]
+                else:
+                    d0 = p[i, j, 0] - p[i - 1, j, 0]
+                    d2 = p[i, j, 2] - p[i - 1, j, 2]
+                if j == 0:
+                    d1 = p[i, j, 1]
+                    d3 = p[i, j, 3]
+                elif j == W - 1:
+                    d1 = -p[i, j - 1, 1]
+                    d3 = -p[i, j - 1, 3]
+                else:
+                    d1 = p[i, j, 1] - p[i, j - 1, 1]
+                    d3 = p[i, j, 3] - p[i, j - 1, 3]
+                ny = u_y + dy + theta * (d0 + d1)
+                nx = u_x + dx + theta * (d2 + d3)
+                err += (ny - u_y) * (ny - u_y) + (nx - u_x) * (nx - u_x)
+                flow[i, j, 0] = ny
+                flow[i, j, 1] = nx
+        # dual update: p <- (p + tau/theta grad u) / (1 + tau/theta |grad u|)
+        for i in range(H):
+            for j in range(W):
+                if i < H - 1:
+                    a_y = flow[i + 1, j, 0] - flow[i, j, 0]
+                    b_y = flow[i + 1, j, 1] - flow[i, j, 1]
+                else:
+                    a_y = 0.0
+                    b_y = 0.0
+                if j < W - 1:
+                    a_x = flow[i, j + 1, 0] - flow[i, j, 0]
+                    b_x = flow[i, j + 1, 1] - flow[i, j, 1]
+                else:
+                    a_x = 0.0
+                    b_x = 0.0
+                na = 1.0 + tau_theta * math.sqrt(a_y * a_y + a_x * a_x)
+                nb = 1.0 + tau_theta * math.sqrt(b_y * b_y + b_x * b_x)
+                p[i, j, 0] = (p[i, j, 0] + tau_theta * a_y) / na
+                p[i, j, 1] = (p[i, j, 1] + tau_theta * a_x) / na
+                p[i, j, 2] = (p[i, j, 2] + tau_theta * b_y) / nb
+                p[i, j, 3] = (p[i, j, 3] + tau_theta * b_x) / nb
+        if err / n < eps2:
+            break
+    return it
+
+
+def _level_shapes(shape, n_scales: int, zoom: float) -> list[tuple[int, int]]:
+    """Image sizes of the pyramid, finest first; stops early when a level gets < 16 px."""
+    shapes = [tuple(int(s) for s in shape)]
+    for _ in range(1, n_scales):
+        h, w = shapes[-1]
+        nh, nw = int(h * zoom + 0.5), int(w * zoom + 0.5)
+        if min(nh, nw) < 16:
+            break
+        shapes.append((nh, nw))
+    return shapes
+
+
+def _downsample(img: np.ndarray, shape, zoom: float) -> np.ndarray:
+    sigma = 0.6 * math.sqrt(1.0 / (zoom * zoom) - 1.0)
+    sm = cv2.GaussianBlur(img, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
+    return cv2.resize(sm, (shape[1], shape[0]), interpolation=cv2.INTER_CUBIC)
+
+
+def resize_flow(flow: np.ndarray, shape) -> np.ndarray:
+    """Resample a flow field (H, W, 2) to ``shape`` and rescale its values (px) accordingly."""
+    h, w = flow.shape[:2]
+    if (h, w) == tuple(shape):
+        return np.ascontiguousarray(flow, dtype=np.float32).copy()
+    out = cv2.resize(np.ascontiguousarray(flow, dtype=np.float32), (shape[1], shape[0]),
+                     interpolation=cv2.INTER_LINEAR)
+    out[..., 0] *= shape[0] / h
+    out[..., 1] *= shape[1] / w
+    return out
+
+
+def _gradient(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # centred differences, one-sided at the border
+    gy = np.empty_like(img)
+    gx = np.empty_like(img)
+    gy[1:-1] = 0.5 * (img[2:] - img[:-2])
+    gy[0] = img[1] - img[0]
+    gy[-1] = img[-1] - img[-2]
+    gx[:, 1:-1] = 0.5 * (img[:, 2:] - img[:, :-2])
+    gx[:, 0] = img[:, 1] - img[:, 0]
+    gx[:, -1] = img[:, -1] - img[:, -2]
+    return gy, gx
+
+
+def normalize_pair(I0, I1, value_range=None, mode: str = "minmax"):
+    """Images as float32; ``"minmax"`` maps ``value_range`` (default: joint min/max) to 0–255."""
+    a = np.asarray(I0, dtype=np.float32)
+    b = np.asarray(I1, dtype=np.float32)
+    if mode == "none":
+        return a, b
+    if value_range is None:
+        lo = float(min(a.min(), b.min()))
+        hi = float(max(a.max(), b.max()))
+    else:
+        lo, hi = float(value_range[0]), float(value_range[1])
+    if not np.isfinite(lo) or not np.isfinite(hi):
+        raise InputError("The images contain NaN or infinite values; optical flow needs finite intensities.")
+    scale = 255.0 / (hi - lo) if hi > lo else 1.0
+    return (a - lo) * scale, (b - lo) * scale
+
+
+def tvl1_flow(I0, I1, params: TVL1Params | None = None, init=None, value_range=None,
+              info: dict | None = None) -> np.ndarray:
+    """TV-L1 flow (H, W, 2) float32 (dy, dx px) from ``I0`` to ``I1`` on ``I0``'s grid.
+
+    Parameters
+    ----------
+    I0, I1 : (H, W) arrays
+        Reference and target image (any real dtype).
+    params : TVL1Params
+    init : (H, W, 2) array, optional
+        Warm start (dy, dx px). Only the finest ``params.warm_n_scales`` levels are solved,
+        with ``params.warm_n_warps`` warps each.
+    value_range : (lo, hi), optional
+        Intensities mapped to 0 and 255 (``normalization="minmax"``); default the joint
+        min/max of the two images.
+    info : dict, optional
+        Filled with ``iterations`` (total inner iterations), ``iterations_per_warp`` (list),
+        ``scales`` (number of levels solved) and ``warps``.
+    """
+    p = TVL1Params() if params is None else params
+    p.validate()
+    I0 = np.asarray(I0)
+    I1 = np.asarray(I1)
+    if I0.ndim != 2 or I0.shape != I1.shape:
+        raise InputError(f"TV-L1 needs two 2-D images of the same shape, got {I0.shape} and {I1.shape}.")
+    if min(I0.shape) < 4:
+        raise InputError(f"Images of shape {I0.shape} are too small for optical flow (need ≥ 4 px per side).")
+    a, b = normalize_pair(I0, I1, value_range, p.normalization)
+    if p.presmooth_sigma > 0:
+        a = cv2.GaussianBlur(a, (0, 0), p.presmooth_sigma, borderType=cv2.BORDER_REFLECT)
+        b = cv2.GaussianBlur(b, (0, 0), p.presmooth_sigma, borderType=cv2.BORDER_REFLECT)
+    if init is not None:
+        init = np.asarray(init, dtype=np.float32)
+        if init.shape != I0.shape + (2,):
+            raise InputError(f"init flow has shape {init.shape}, expected {I0.shape + (2,)}.")
+        n_scales = min(p.warm_n_scales, p.n_scales)
+        n_warps = p.warm_n_warps
+    else:
+        n_scales = p.n_scales
+        n_warps = p.n_warps
+    shapes = _level_shapes(I0.shape, n_scales, p.zoom_factor)
+    pyr0, pyr1 = [a], [b]
+    for s in shapes[1:]:
+        pyr0.append(_downsample(pyr0[-1], s, p.zoom_factor))
+        pyr1.append(_downsample(pyr1[-1], s, p.zoom_factor))
+    coarse = shapes[-1]
+    flow = (np.zeros(coarse + (2,), np.float32) if init is None else resize_flow(init, coarse))
+    lam_theta = float(p.lambda_ * p.theta)
+    tau_theta = float(p.tau / p.theta)
+    eps2 = float(p.epsilon) ** 2
+    its = []
+    for level in range(len(shapes) - 1, -1, -1):
+        shape = shapes[level]
+        if flow.shape[:2] != shape:
+            flow = resize_flow(flow, shape)
+        J0 = np.ascontiguousarray(pyr0[level], dtype=np.float32)
+        J1 = np.ascontiguousarray(pyr1[level], dtype=np.float32)
+        gy, gx = _gradient(J1)
+        w_img = np.empty_like(J1)
+        w_gy = np.empty_like(J1)
+        w_gx = np.empty_like(J1)
+        dual = np.zeros(shape + (4,), np.float32)
+        for warp in range(n_warps):
+            warp_bicubic3(J1, gy, gx, flow, w_img, w_gy, w_gx)
+            n_it = tvl1_warp_iterations(J0, w_img, w_gy, w_gx, flow, dual, lam_theta, float(p.theta),
+                                        tau_theta, eps2, int(p.max_iterations))
+            its.append(int(n_it))
+            last = level == 0 and warp == n_warps - 1
+            if p.median_filtering and not last:
+                flow = cv2.medianBlur(flow, 5)
+    if info is not None:
+        info.update(iterations=int(sum(its)), iterations_per_warp=its, scales=len(shapes), warps=n_warps,
+                    warm_start=init is not None)
+    return flow
