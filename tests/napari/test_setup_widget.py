@@ -43,11 +43,13 @@ def test_setup_prefills_metadata_and_rescales(viewer_with_movie, qtbot):
     assert w.physical() == (50.0, 2.0)
     w.set_pillars({"left": [[40, 5]], "right": [[40, 115]]})
     w.pixel_size.setValue(2.5)
+    w.pillar_form._fields["stiffness_uN_per_um"].none_box.setChecked(False)
     w.stiffness.setValue(1.5)
     w.apply_metadata()
     img = viewer.layers["movie"]
     assert L.eht_meta(img.metadata)["pixel_size_um"] == 2.5
-    assert L.eht_meta(img.metadata)["pillar_stiffness_uN_per_um"] == 1.5
+    assert L.eht_meta(img.metadata)["pillar_stiffness_uN_per_um"] == [1.5, 1.5]
+    assert w.pillar_params().left == [[40.0, 5.0]]
     np.testing.assert_allclose(img.scale, (1, 2.5, 2.5))
     np.testing.assert_allclose(viewer.layers["pillars"].scale, (2.5, 2.5))
 

@@ -76,11 +76,26 @@ class SetupWidget(WorkflowWidget):
         self.pillar_side.addItems(["left", "right"])
         self.pillar_side.setToolTip("Side given to the next pillar point you add.")
         self.pillar_side.currentTextChanged.connect(self._on_side_changed)
-        self.stiffness = QDoubleSpinBox()
-        self.stiffness.setRange(0.0, 1e6)
-        self.stiffness.setDecimals(4)
-        self.stiffness.setSuffix(" µN/µm")
-        self.stiffness.setSpecialValueText("unknown (no force)")
+        from ...core.pillars import PillarParams
+
+        self.pillar_form = ParamsForm(
+            PillarParams(), hidden=("left", "right"),
+            choices={"method": ["auto", "template", "phase", "flow"]},
+            units={"stiffness_uN_per_um": "µN/µm", "stiffness_right_uN_per_um": "µN/µm", "E_MPa": "MPa",
+                   "height_um": "µm", "force_location_um": "µm", "diameter_um": "µm", "width_um": "µm",
+                   "thickness_um": "µm", "radius_px": "px"},
+            labels={"stiffness_uN_per_um": "stiffness", "stiffness_right_uN_per_um": "right stiffness",
+                    "E_MPa": "Young's modulus", "height_um": "height", "force_location_um": "force location",
+                    "diameter_um": "diameter", "width_um": "width", "thickness_um": "thickness",
+                    "radius_px": "patch radius", "method": "tracking method"},
+            advanced=("stiffness_right_uN_per_um", "E_MPa", "height_um", "force_location_um", "diameter_um",
+                      "width_um", "thickness_um", "method", "radius_px"),
+            ranges={"radius_px": (1, 500)}, title_advanced="Geometry and tracking",
+        )
+        self.pillar_form._fields["stiffness_uN_per_um"].none_box.setText("unknown")
+        self.pillar_form._fields["stiffness_uN_per_um"].none_box.setToolTip(
+            "Unknown stiffness: from the geometry (Geometry and tracking) if given, otherwise no force.")
+        self.stiffness = self.pillar_form.editor("stiffness_uN_per_um")
         self.stiffness.setToolTip("Pillar bending stiffness k; force = k · deflection.")
         self.stiffness.editingFinished.connect(self.apply_metadata)
 
@@ -135,8 +150,8 @@ class SetupWidget(WorkflowWidget):
         row.addWidget(self.new_pillars_button)
         pf.addRow("pillar points", row)
         pf.addRow("next point is", self.pillar_side)
-        pf.addRow("stiffness", self.stiffness)
         lay.addLayout(pf)
+        lay.addWidget(self.pillar_form)
 
         lay.addWidget(section_label("Tissue ROI"))
         rf = QFormLayout()
@@ -183,16 +198,42 @@ class SetupWidget(WorkflowWidget):
         fps, px = L.physical_from_layer(layer.metadata, layer.scale)
         self.fps.setValue(fps or 0.0)
         self.pixel_size.setValue(px or 0.0)
-        k = L.eht_meta(layer.metadata).get("pillar_stiffness_uN_per_um")
-        if k is not None:
-            self.stiffness.setValue(float(np.mean(k)))
+        sub = L.eht_meta(layer.metadata)
+        if sub.get("pillar_params"):
+            from ...core.pillars import PillarParams
+
+            self.pillar_form.set_value(PillarParams.from_dict(sub["pillar_params"]))
+        elif sub.get("pillar_stiffness_uN_per_um") is not None:
+            self.set_stiffness(sub["pillar_stiffness_uN_per_um"])
 
     def physical(self) -> tuple[float | None, float | None]:
         """(fps, µm/px) as entered (None when unknown)."""
         return (self.fps.value() or None), (self.pixel_size.value() or None)
 
-    def pillar_stiffness(self) -> float | None:
-        return self.stiffness.value() or None
+    def pillar_params(self):
+        """:class:`PillarParams` as entered (points from the pillar layer when complete)."""
+        params = self.pillar_form.value()
+        try:
+            pil = self.pillars()
+        except Exception:  # noqa: BLE001 - incomplete pillar layer
+            pil = None
+        if pil:
+            params = params.replace(left=pil["left"], right=pil["right"])
+        return params
+
+    def pillar_stiffness(self) -> tuple[float, float] | None:
+        """(k_left, k_right) µN/µm from the stiffness or the geometry, None if unknown."""
+        try:
+            return self.pillar_form.value().stiffness()
+        except Exception:  # noqa: BLE001 - incomplete geometry
+            return None
+
+    def set_stiffness(self, k):
+        k = np.atleast_1d(np.asarray(k, float))
+        field = self.pillar_form._fields["stiffness_uN_per_um"]
+        field.set(float(k[0]) if k[0] > 0 else None)
+        if k.size > 1 and not np.isclose(k[1], k[0]):
+            self.pillar_form._fields["stiffness_right_uN_per_um"].set(float(k[1]))
 
     def apply_metadata(self):
         """Write fps, µm/px and stiffness into the image layer and scale all plugin layers."""
@@ -200,8 +241,12 @@ class SetupWidget(WorkflowWidget):
         if layer is None:
             return
         fps, px = self.physical()
-        layer.metadata = L.with_meta(layer.metadata, fps=fps, pixel_size_um=px,
-                                     pillar_stiffness_uN_per_um=self.pillar_stiffness())
+        pp = self.pillar_form.value().to_dict()
+        pp.pop("left", None)
+        pp.pop("right", None)
+        k = self.pillar_stiffness()
+        layer.metadata = L.with_meta(layer.metadata, fps=fps, pixel_size_um=px, pillar_params=pp,
+                                     pillar_stiffness_uN_per_um=list(k) if k else None)
         if px:
             layer.scale = L.spatial_scale(px, layer.ndim)
             for other in self.viewer.layers:
@@ -365,7 +410,7 @@ class SetupWidget(WorkflowWidget):
         return {
             "video_path": L.eht_meta(layer.metadata).get("path") if layer is not None else None,
             "fps": fps, "pixel_size_um": px, "roi": self.roi(), "grid": self.grid_params(),
-            "particles": parts, "pillars": pillars, "pillar_stiffness_uN_per_um": self.pillar_stiffness(),
+            "particles": parts, "pillars": pillars, "pillar_params": self.pillar_params(),
         }
 
     def save_session(self, path=None):
@@ -397,8 +442,10 @@ class SetupWidget(WorkflowWidget):
             self.fps.setValue(float(state["fps"]))
         if state.get("pixel_size_um"):
             self.pixel_size.setValue(float(state["pixel_size_um"]))
-        if state.get("pillar_stiffness_uN_per_um"):
-            self.stiffness.setValue(float(np.mean(state["pillar_stiffness_uN_per_um"])))
+        if state.get("pillar_params") is not None:
+            self.pillar_form.set_value(state["pillar_params"])
+        elif state.get("pillar_stiffness_uN_per_um"):
+            self.set_stiffness(state["pillar_stiffness_uN_per_um"])
         self.apply_metadata()
         if state.get("grid") is not None:
             self.grid_form.set_value(state["grid"])
