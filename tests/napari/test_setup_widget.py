@@ -86,3 +86,39 @@ def test_setup_reports_missing_roi(viewer_with_movie, qtbot):
     qtbot.addWidget(w)
     assert w.generate_grid() is None
     assert "ROI" in w.info.text()
+
+
+def test_session_save_load_round_trip(viewer_with_movie, qtbot, tmp_path):
+    from napari_eht_vp._napari.widgets.setup import SetupWidget
+    from napari_eht_vp.core.particles import GridParams
+    from napari_eht_vp.core.session import Session
+
+    viewer = viewer_with_movie
+    w = SetupWidget(viewer)
+    qtbot.addWidget(w)
+    w.set_pillars({"left": [[40, 5]], "right": [[41, 115]]})
+    w.set_roi([[20, 15], [20, 105], [60, 105], [60, 15]])
+    w.grid_form.set_value(GridParams(rows=2, cols=4, inset_px=4))
+    w.set_particles(([[30.0, 40.0], [35.5, 60.25], [50.0, 80.0]], [0, 1, 9], [0, 0, -1], [0, 1, -1]))
+    w.pillar_form._fields["stiffness_uN_per_um"].none_box.setChecked(False)
+    w.stiffness.setValue(2.677)
+    path = w.save_session(tmp_path / "s.json")
+    s = Session.load(path)
+    assert s.fps == 50.0 and s.pixel_size_um == 2.0
+    assert s.grid == GridParams(rows=2, cols=4, inset_px=4)
+    assert s.pillars.left == [[40.0, 5.0]] and s.pillars.stiffness_uN_per_um == pytest.approx(2.677)
+    assert s.particles["track_id"] == [0, 1, 9]
+    np.testing.assert_allclose(s.roi, [[20, 15], [20, 105], [60, 105], [60, 15]])
+
+    # a fresh widget on a viewer without plugin layers restores everything
+    for name in ("virtual particles", "pillars", "ROI"):
+        viewer.layers.remove(name)
+    w2 = SetupWidget(viewer)
+    qtbot.addWidget(w2)
+    w2.load_session(path)
+    pos, ids, row, col = w2.particles()
+    np.testing.assert_allclose(pos, [[30.0, 40.0], [35.5, 60.25], [50.0, 80.0]])
+    np.testing.assert_array_equal(ids, [0, 1, 9])
+    assert w2.pillars() == {"left": [[40.0, 5.0]], "right": [[41.0, 115.0]]}
+    assert w2.pillar_stiffness() == pytest.approx((2.677, 2.677))
+    np.testing.assert_allclose(w2.roi(), s.roi)

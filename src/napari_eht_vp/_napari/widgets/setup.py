@@ -407,8 +407,10 @@ class SetupWidget(WorkflowWidget):
         except Exception:  # noqa: BLE001
             pillars = None
         parts = self.particles()
+        sub = L.eht_meta(layer.metadata) if layer is not None else {}
         return {
-            "video_path": L.eht_meta(layer.metadata).get("path") if layer is not None else None,
+            "flow": sub.get("flow_params"), "beats": sub.get("beat_params"), "model": sub.get("model_params"),
+            "video_path": sub.get("path"),
             "fps": fps, "pixel_size_um": px, "roi": self.roi(), "grid": self.grid_params(),
             "particles": parts, "pillars": pillars, "pillar_params": self.pillar_params(),
         }
@@ -437,7 +439,9 @@ class SetupWidget(WorkflowWidget):
         return state
 
     def apply_state(self, state: dict):
-        """Show a state dict (as from :meth:`state`) in the layers and editors."""
+        """Show a state dict (as from :meth:`state`) in the layers and editors; opens the
+        session's recording when no image layer shows it."""
+        self._ensure_video(state.get("video_path"), state.get("fps"), state.get("pixel_size_um"))
         if state.get("fps"):
             self.fps.setValue(float(state["fps"]))
         if state.get("pixel_size_um"):
@@ -447,6 +451,14 @@ class SetupWidget(WorkflowWidget):
         elif state.get("pillar_stiffness_uN_per_um"):
             self.set_stiffness(state["pillar_stiffness_uN_per_um"])
         self.apply_metadata()
+        layer = self.image_layer()
+        if layer is not None:
+            extra = {}
+            for key, name in (("flow", "flow_params"), ("beats", "beat_params"), ("model", "model_params")):
+                v = state.get(key)
+                if v is not None:
+                    extra[name] = v.to_dict() if hasattr(v, "to_dict") else v
+            layer.metadata = L.with_meta(layer.metadata, **extra)
         if state.get("grid") is not None:
             self.grid_form.set_value(state["grid"])
         if state.get("pillars"):
@@ -455,3 +467,21 @@ class SetupWidget(WorkflowWidget):
             self.set_roi(state["roi"])
         if state.get("particles") is not None:
             self.set_particles(tuple(state["particles"]))
+
+    def _ensure_video(self, path, fps=None, pixel_size_um=None):
+        if not path:
+            return
+        for lyr in self.viewer.layers:
+            lp = L.eht_meta(lyr.metadata).get("path")
+            if lp and Path(lp).resolve() == Path(path).resolve():
+                self.image_picker.set_layer(lyr)
+                return
+        if not Path(path).exists():
+            self.info.setText(f"The session's recording {path} was not found; open it and load the session again.")
+            return
+        from ...core.video import read_video
+
+        video = read_video(path).with_metadata(fps=fps, pixel_size_um=pixel_size_um)
+        data, kwargs, _ = L.video_layer_data(video)
+        layer = self.viewer.add_image(data, **kwargs)
+        self.image_picker.set_layer(layer)

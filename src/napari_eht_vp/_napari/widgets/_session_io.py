@@ -1,0 +1,69 @@
+"""Translation between the widgets' state (plain data read from layers) and the core
+:class:`napari_eht_vp.core.session.Session` file — the same file ``eht-vp track --session``
+reads, so a session prepared in napari can be run on the command line and vice versa.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def state_to_session(state: dict):
+    """A ``Session`` from the Setup widget's :meth:`state` dict (``flow``/``model``/``beats``
+    optional: the Track and Model widgets add theirs)."""
+    from ...core.params import Params
+    from ...core.pillars import PillarParams
+    from ...core.session import Session
+
+    pillars = state.get("pillar_params") or PillarParams()
+    if isinstance(pillars, dict):
+        pillars = PillarParams.from_dict(pillars)
+    if state.get("pillars"):
+        pillars = pillars.replace(left=state["pillars"]["left"], right=state["pillars"]["right"])
+    kwargs = dict(
+        video=state.get("video_path"), fps=state.get("fps"), pixel_size_um=state.get("pixel_size_um"),
+        roi=None if state.get("roi") is None else np.asarray(state["roi"], float).tolist(),
+        grid=state.get("grid"), pillars=pillars,
+    )
+    for name in ("flow", "beats", "model"):
+        if state.get(name) is not None:
+            v = state[name]
+            kwargs[name] = v.to_dict() if (name == "model" and isinstance(v, Params)) else v
+    session = Session(**kwargs)
+    parts = state.get("particles")
+    if parts is not None:
+        pos, ids, row, col = parts
+        session.set_particles(pos, ids, row, col)
+    return session
+
+
+def session_to_state(session) -> dict:
+    """The Setup widget's state dict from a ``Session``."""
+    pil = session.pillars
+    pillars = None
+    if pil.left and pil.right:
+        pillars = {"left": np.asarray(pil.left, float).reshape(-1, 2).tolist(),
+                   "right": np.asarray(pil.right, float).reshape(-1, 2).tolist()}
+    parts = None
+    if session.particles:
+        p = session.particles
+        parts = (np.asarray(p["positions_px"], float).reshape(-1, 2), np.asarray(p["track_id"], int),
+                 np.asarray(p["row"], int), np.asarray(p["col"], int))
+    return {
+        "video_path": session.video, "fps": session.fps, "pixel_size_um": session.pixel_size_um,
+        "roi": None if session.roi is None else np.asarray(session.roi, float), "grid": session.grid,
+        "particles": parts, "pillars": pillars, "pillar_params": pil.replace(left=None, right=None),
+        "flow": session.flow, "beats": session.beats, "model": session.model,
+    }
+
+
+def save_session_file(path, state: dict) -> Path:
+    return state_to_session(state).save(path)
+
+
+def load_session_file(path) -> dict:
+    from ...core.session import Session
+
+    return session_to_state(Session.load(path))
