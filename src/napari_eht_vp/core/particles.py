@@ -1,0 +1,281 @@
+"""Virtual particles (VPs): a grid of material points on the tissue, aligned with its axis.
+
+Two layouts (:class:`GridParams`):
+
+* ``rows × cols`` (default 5 × 20): a *conforming* grid. Columns are lines perpendicular to
+  the tissue axis, evenly spaced along the axis over the inset ROI; on each column the
+  ``rows`` points are evenly spaced across the ROI's width *at that column*. On a tissue that
+  narrows in its middle the rows follow the edges, so every column has all rows and the grid
+  is a proper (rows × cols) network for the mechanical model. Along the axis the grid covers
+  the part of the inset ROI whose width is at least ``min_width_fraction`` (30 %) of its
+  widest column, so rounded ROI ends do not produce collapsed columns.
+* ``spacing_um``: a regular square lattice with the given spacing (µm, needs the pixel size),
+  rotated with the axis and centred on the inset ROI, keeping only points inside it; ``row``
+  and ``col`` are the lattice indices.
+
+The inset is measured from the ROI outline *and* the image border (px). Each VP keeps an id,
+its row (across the axis, 0 = the side of −perp) and its column (along the axis, 0 = nearest
+the left pillar).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy import ndimage as ndi
+
+from .errors import InputError, MetadataError
+from .params import Params
+from .roi import as_polygon, check_roi, roi_mask
+from .tracks import axis_from_points, perpendicular
+
+__all__ = ["GridParams", "ParticleGrid", "make_grid", "resolve_axis"]
+
+
+@dataclasses.dataclass
+class GridParams(Params):
+    """Layout of the virtual-particle grid.
+
+    rows, cols : number of rows (across the axis) and columns (along the axis); used when
+        ``spacing_um`` is None.
+    spacing_um : lattice spacing (µm) instead of rows × cols (needs the pixel size).
+    inset_px : minimum distance (px) of every VP from the ROI outline and the image border.
+    min_width_fraction : rows × cols layout only: columns are placed where the inset ROI is at
+        least this fraction of its maximum width.
+    """
+
+    rows: int | None = 5
+    cols: int | None = 20
+    spacing_um: float | None = None
+    inset_px: float = 5.0
+    min_width_fraction: float = 0.3
+
+    def validate(self) -> "GridParams":
+        if self.spacing_um is not None:
+            if not (np.isfinite(self.spacing_um) and self.spacing_um > 0):
+                raise InputError(f"Grid spacing must be > 0 µm (got {self.spacing_um}); use --spacing-um with a positive value.")
+        else:
+            for name in ("rows", "cols"):
+                v = getattr(self, name)
+                if v is None or int(v) != v or int(v) < 1:
+                    raise InputError(
+                        f"Grid {name} must be a positive integer (got {v}); use e.g. --rows 5 --cols 20, "
+                        "or --spacing-um."
+                    )
+        if self.inset_px < 0:
+            raise InputError(f"Grid inset must be >= 0 px (got {self.inset_px}).")
+        if not 0 <= self.min_width_fraction <= 1:
+            raise InputError("Grid min_width_fraction must lie in [0, 1].")
+        return self
+
+
+@dataclasses.dataclass
+class ParticleGrid:
+    """Virtual particles at rest (reference frame).
+
+    positions_px : (N, 2) [y, x] px.
+    track_id, row, col : (N,) int.
+    n_rows, n_cols : grid size (for the spacing layout: lattice extent).
+    axis_yx : (2,) unit vector of the tissue axis (left → right pillar).
+    """
+
+    positions_px: np.ndarray
+    track_id: np.ndarray
+    row: np.ndarray
+    col: np.ndarray
+    n_rows: int
+    n_cols: int
+    axis_yx: np.ndarray
+    params: GridParams | None = None
+
+    def __post_init__(self):
+        self.positions_px = np.asarray(self.positions_px, float).reshape(-1, 2)
+        n = self.positions_px.shape[0]
+        self.track_id = np.asarray(self.track_id, int).reshape(n)
+        self.row = np.asarray(self.row, int).reshape(n)
+        self.col = np.asarray(self.col, int).reshape(n)
+        self.axis_yx = np.asarray(self.axis_yx, float)
+
+    def __len__(self) -> int:
+        return self.positions_px.shape[0]
+
+    @property
+    def perp_yx(self) -> np.ndarray:
+        return perpendicular(self.axis_yx)
+
+    def to_dict(self) -> dict:
+        return {
+            "positions_px": self.positions_px.tolist(), "track_id": self.track_id.tolist(),
+            "row": self.row.tolist(), "col": self.col.tolist(), "n_rows": int(self.n_rows),
+            "n_cols": int(self.n_cols), "axis_yx": self.axis_yx.tolist(),
+            "params": self.params.to_dict() if self.params is not None else None,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ParticleGrid":
+        try:
+            return cls(
+                positions_px=d["positions_px"], track_id=d["track_id"], row=d["row"], col=d["col"],
+                n_rows=int(d["n_rows"]), n_cols=int(d["n_cols"]), axis_yx=d["axis_yx"],
+                params=GridParams.from_dict(d["params"]) if d.get("params") else None,
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"Particle grid: malformed description ({exc}).") from exc
+
+
+def resolve_axis(axis_or_pillars) -> np.ndarray:
+    """Unit tissue axis from a (2,) vector or a pair of points ``(left_yx, right_yx)``."""
+    a = np.asarray(axis_or_pillars, float)
+    if a.shape == (2,):
+        n = float(np.hypot(*a))
+        if not np.isfinite(n) or n == 0:
+            raise InputError("The tissue axis vector is zero or not finite.")
+        return a / n
+    if a.shape == (2, 2):
+        return axis_from_points(a[0], a[1])
+    raise InputError(f"Tissue axis: expected a (2,) unit vector or two points (left, right), got shape {a.shape}.")
+
+
+def _inset_distance(poly, shape_yx):
+    """Distance (px) to the nearest pixel outside the ROI ∩ image, for each pixel."""
+    mask = roi_mask(poly, shape_yx)
+    padded = np.pad(mask, 1)
+    return ndi.distance_transform_edt(padded)[1:-1, 1:-1]
+
+
+def _sample(dist, pts_yx):
+    return ndi.map_coordinates(dist, [pts_yx[..., 0], pts_yx[..., 1]], order=1, mode="constant", cval=0.0)
+
+
+def make_grid(roi_polygon_yx, axis_yx, params: GridParams | None = None, pixel_size_um: float | None = None,
+              shape_yx=None) -> ParticleGrid:
+    """Virtual-particle grid inside an ROI, aligned with the tissue axis.
+
+    Parameters
+    ----------
+    roi_polygon_yx : (K, 2) polygon [y, x] px (or 2 opposite rectangle corners).
+    axis_yx : (2,) unit axis vector, or ``(left_yx, right_yx)`` pillar points.
+    params : :class:`GridParams` (default 5 × 20, inset 5 px).
+    pixel_size_um : µm/px, needed only with ``params.spacing_um``.
+    shape_yx : image shape (Y, X); the ROI must overlap it and VPs keep ``inset_px`` from its
+        border. Default: large enough for the ROI.
+
+    Raises
+    ------
+    InputError : ROI outside the image, zero rows/cols, ROI too small for the grid.
+    MetadataError : spacing in µm without a pixel size.
+    """
+    params = (params or GridParams()).validate()
+    axis = resolve_axis(axis_yx)
+    perp = perpendicular(axis)
+    poly = as_polygon(roi_polygon_yx)
+    if shape_yx is None:
+        shape_yx = (int(np.ceil(poly[:, 0].max())) + 2, int(np.ceil(poly[:, 1].max())) + 2)
+    poly = check_roi(poly, shape_yx)
+    dist = _inset_distance(poly, shape_yx)
+    inset = float(params.inset_px)
+    inside_pix = np.argwhere(dist >= max(inset, 0.5))
+    if inside_pix.shape[0] == 0:
+        raise InputError(
+            f"The ROI is too small for a grid with an inset of {inset:g} px from its edge "
+            f"(largest inscribed distance {dist.max():.1f} px); draw a larger ROI or reduce the inset."
+        )
+    s_pix = inside_pix @ axis
+    q_pix = inside_pix @ perp
+    centre = inside_pix.mean(0)
+
+    if params.spacing_um is not None:
+        if not pixel_size_um or pixel_size_um <= 0:
+            raise MetadataError(
+                "A grid spacing in µm needs the pixel size; pass --pixel-size (µm/px) or use --rows/--cols."
+            )
+        h = float(params.spacing_um) / float(pixel_size_um)
+        if h < 1.0:
+            raise InputError(f"Grid spacing {params.spacing_um} µm is below one pixel ({h:.2f} px); use a larger spacing.")
+        sc, qc = centre @ axis, centre @ perp
+        ks = np.arange(np.floor((s_pix.min() - sc) / h), np.ceil((s_pix.max() - sc) / h) + 1)
+        ls = np.arange(np.floor((q_pix.min() - qc) / h), np.ceil((q_pix.max() - qc) / h) + 1)
+        K, L = np.meshgrid(ks, ls)  # L: rows (perp), K: cols (axis)
+        pts = (centre[None, None] + ((K * h)[..., None]) * axis + ((L * h)[..., None]) * perp)
+        ok = _sample(dist, pts) >= inset
+        if not ok.any():
+            raise InputError(
+                f"No grid point with spacing {params.spacing_um} µm fits inside the ROI; use a smaller spacing."
+            )
+        rows_idx, cols_idx = np.nonzero(ok)
+        r0, c0 = rows_idx.min(), cols_idx.min()
+        row = rows_idx - r0
+        col = cols_idx - c0
+        positions = pts[rows_idx, cols_idx]
+        n_rows, n_cols = int(row.max()) + 1, int(col.max()) + 1
+    else:
+        rows, cols = int(params.rows), int(params.cols)
+        step = 0.5
+        s_fine = np.arange(s_pix.min(), s_pix.max() + step, step)
+        q_lo_all = q_pix.min() - 2.0
+        q_fine = np.arange(q_lo_all, q_pix.max() + 2.0 + step, 0.25)
+        sc, qc = centre @ axis, centre @ perp
+        base = centre - sc * axis - qc * perp  # point with s = 0, q = 0
+
+        def extent(s):
+            line = base[None] + s * axis[None] + q_fine[:, None] * perp[None]
+            ok = _sample(dist, line) >= inset
+            if not ok.any():
+                return None
+            # longest run of consecutive inside samples
+            idx = np.flatnonzero(ok)
+            breaks = np.flatnonzero(np.diff(idx) > 1)
+            starts = np.r_[idx[0], idx[breaks + 1]]
+            ends = np.r_[idx[breaks], idx[-1]]
+            k = int(np.argmax(ends - starts))
+            return q_fine[starts[k]], q_fine[ends[k]]
+
+        ext = [extent(s) for s in s_fine]
+        width = np.array([(e[1] - e[0]) if e is not None else -1.0 for e in ext])
+        usable = width >= params.min_width_fraction * width.max() if rows > 1 else width >= 0
+        if not usable.any():
+            raise InputError("The ROI is too small for the grid; draw a larger ROI or reduce the inset.")
+        s_use = s_fine[usable]
+        s_lo, s_hi = float(s_use.min()), float(s_use.max())
+        if cols > 1 and (s_hi - s_lo) / (cols - 1) < 1.0:
+            raise InputError(
+                f"The ROI is too small for {cols} columns: the usable length along the axis is "
+                f"{s_hi - s_lo:.1f} px (after a {inset:g} px inset), i.e. < 1 px between columns. "
+                "Use fewer columns, a smaller inset or a larger ROI."
+            )
+        s_cols = np.linspace(s_lo, s_hi, cols) if cols > 1 else np.array([0.5 * (s_lo + s_hi)])
+        positions, row, col = [], [], []
+        min_row_gap = np.inf
+        for j, s in enumerate(s_cols):
+            e = extent(s)
+            if e is None:
+                continue
+            q0, q1 = e
+            if rows > 1:
+                min_row_gap = min(min_row_gap, (q1 - q0) / (rows - 1))
+                qs = np.linspace(q0, q1, rows)
+            else:
+                qs = np.array([0.5 * (q0 + q1)])
+            for i, q in enumerate(qs):
+                positions.append(base + s * axis + q * perp)
+                row.append(i)
+                col.append(j)
+        if not positions:
+            raise InputError("The ROI is too small for the grid; draw a larger ROI or reduce the inset.")
+        if rows > 1 and min_row_gap < 1.0:
+            raise InputError(
+                f"The ROI is too narrow for {rows} rows (< 1 px between rows after a {inset:g} px inset); "
+                "use fewer rows, a smaller inset or a larger ROI."
+            )
+        positions = np.asarray(positions)
+        row = np.asarray(row)
+        col = np.asarray(col)
+        n_rows, n_cols = rows, cols
+
+    order = np.lexsort((col, row))
+    positions, row, col = positions[order], row[order], col[order]
+    return ParticleGrid(
+        positions_px=positions, track_id=np.arange(len(row)), row=row, col=col,
+        n_rows=n_rows, n_cols=n_cols, axis_yx=axis, params=params,
+    )

@@ -1,0 +1,493 @@
+"""Pillar tracking with sub-pixel precision, deflection and force.
+
+Each pillar is given by one or more points on its top (px, at rest). Around every point a
+disc of radius ``radius_px`` (just containing the pillar-top edge) is tracked as a *rigid* patch against
+the reference (rest) frame; the pillar's displacement is the mean over its points.
+
+Methods (``PillarParams.method``)
+---------------------------------
+``"template"``
+    Sub-pixel template matching by robust Gauss–Newton (Lucas–Kanade) minimisation of
+    Σ_p w_p (I_t(p + d) − I_ref(p) − c)² over the disc: a translation d (px) and a
+    brightness offset c, cubic-spline interpolation of I_t, Huber weights w_p (pixels that
+    do not move with the pillar — background, tissue — are down-weighted), warm-started
+    from the neighbouring frame. Precision ~0.005 px on the synthetic generator.
+``"phase"``
+    Phase correlation of the windowed patch with the reference patch, upsampled 100×
+    (``skimage.registration.phase_cross_correlation``); biased when the window also holds
+    static background.
+``"flow"``
+    Mean optical flow over the disc pixels (the same flow as the virtual particles).
+``"auto"`` (default)
+    ``"template"``: the most accurate on synthetic ground truth (see docs/tracking.md).
+
+Deflection and force
+--------------------
+The deflection is the pillar displacement relative to the reference frame projected on the
+inward direction: left pillar +axis, right pillar −axis (contraction → positive), with the
+axis from the left to the right pillar at rest. Force F = k·δ with k (µN/µm) given or from
+the geometry (:func:`pillar_stiffness_from_geometry`). Without a stiffness only deflections are
+returned (the force columns stay empty, and :func:`force_trace` warns once).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import warnings
+
+import numpy as np
+from scipy import ndimage as ndi
+
+from .errors import InputError, MetadataError
+from .params import Params
+from .rundir import ForceTrace
+from .tracks import atomic_write_text, axis_from_points
+
+__all__ = [
+    "PILLAR_METHODS", "PillarParams", "PillarTracks", "pillar_stiffness_from_geometry",
+    "pillar_points_from_mask", "track_pillars", "track_patch_template", "track_patch_phase",
+    "disc_points", "NoStiffnessWarning", "estimate_pillar_radius", "force_trace", "resolve_radius",
+]
+
+PILLAR_METHODS = ("auto", "template", "phase", "flow")
+#: what "auto" resolves to (chosen from the measurements in docs/tracking.md)
+AUTO_METHOD = "template"
+
+
+class NoStiffnessWarning(UserWarning):
+    """No pillar stiffness known: only deflections are reported."""
+
+
+def pillar_stiffness_from_geometry(
+    E_MPa: float, height_um: float, force_location_um: float | None = None,
+    diameter_um: float | None = None, width_um: float | None = None, thickness_um: float | None = None,
+) -> float:
+    """Bending stiffness (µN/µm) of a cantilever pillar loaded at height a.
+
+    k = 6 E I / (a² (3L − a)), I = π d⁴ / 64 (round, diameter d) or w t³ / 12 (rectangular,
+    width w, thickness t in the bending direction = along the tissue axis). L = pillar height
+    (µm), a = height of the force above the base (µm, default L = load at the top), E in MPa
+    (1 MPa = 1 µN/µm²). The deflection is that of the top. For a = L this is 3EI/L³.
+    """
+    if E_MPa is None or not E_MPa > 0:
+        raise InputError(f"Pillar Young's modulus must be > 0 MPa (got {E_MPa}); PDMS is ~1.6 MPa.")
+    if height_um is None or not height_um > 0:
+        raise InputError(f"Pillar height must be > 0 µm (got {height_um}).")
+    a = float(height_um if force_location_um is None else force_location_um)
+    L = float(height_um)
+    if not 0 < a <= L:
+        raise InputError(f"Force location a = {a} µm must lie in (0, L = {L}] µm above the pillar base.")
+    if diameter_um is not None:
+        if not diameter_um > 0:
+            raise InputError("Pillar diameter must be > 0 µm.")
+        inertia = np.pi * float(diameter_um) ** 4 / 64.0
+    elif width_um is not None and thickness_um is not None:
+        if not (width_um > 0 and thickness_um > 0):
+            raise InputError("Pillar width and thickness must be > 0 µm.")
+        inertia = float(width_um) * float(thickness_um) ** 3 / 12.0
+    else:
+        raise InputError("Pillar geometry needs diameter_um (round) or width_um and thickness_um (rectangular).")
+    return float(6.0 * float(E_MPa) * inertia / (a * a * (3.0 * L - a)))
+
+
+@dataclasses.dataclass
+class PillarParams(Params):
+    """Pillar points, stiffness and tracking method.
+
+    left, right : lists of [y, x] px points on each pillar top at rest.
+    stiffness_uN_per_um : pillar stiffness k (µN/µm), left (and right unless
+        ``stiffness_right_uN_per_um`` is given).
+    E_MPa, height_um, force_location_um, diameter_um, width_um, thickness_um : geometry, used
+        when no stiffness is given (see :func:`pillar_stiffness_from_geometry`).
+    method : "auto" | "template" | "phase" | "flow".
+    radius_px : radius (px) of the disc tracked around each point. None (default) = automatic:
+        the pillar-top edge is found in the reference frame (:func:`estimate_pillar_radius`) and
+        the disc reaches just past it, so the sharp edge of the pillar top is inside the
+        template (that edge carries most of the sub-pixel information; the Huber weights
+        discount the few static background pixels included).
+    max_radius_px : largest pillar radius considered by the automatic search (px).
+    """
+
+    left: list | None = None
+    right: list | None = None
+    stiffness_uN_per_um: float | None = None
+    stiffness_right_uN_per_um: float | None = None
+    E_MPa: float | None = None
+    height_um: float | None = None
+    force_location_um: float | None = None
+    diameter_um: float | None = None
+    width_um: float | None = None
+    thickness_um: float | None = None
+    method: str = "auto"
+    radius_px: float | None = None
+    max_radius_px: float = 80.0
+
+    def validate(self, shape_yx=None) -> "PillarParams":
+        if self.method not in PILLAR_METHODS:
+            raise InputError(f"Pillar method must be one of {PILLAR_METHODS}, got {self.method!r}.")
+        if self.radius_px is not None and not self.radius_px >= 1:
+            raise InputError(f"Pillar patch radius must be >= 1 px (got {self.radius_px}).")
+        for side in ("left", "right"):
+            pts = getattr(self, side)
+            if pts is None:
+                raise InputError(f"No {side} pillar point; place at least one point on each pillar top "
+                                 "(--pillars P.json or --pillar-mask).")
+            arr = np.asarray(pts, float).reshape(-1, 2) if len(pts) else np.zeros((0, 2))
+            if arr.shape[0] == 0 or not np.all(np.isfinite(arr)):
+                raise InputError(f"The {side} pillar needs at least one finite [y, x] point.")
+            if shape_yx is not None:
+                Y, X = shape_yx
+                bad = (arr[:, 0] < 0) | (arr[:, 0] > Y - 1) | (arr[:, 1] < 0) | (arr[:, 1] > X - 1)
+                if bad.any():
+                    p = arr[bad][0]
+                    raise InputError(f"The {side} pillar point [y={p[0]:.1f}, x={p[1]:.1f}] px lies outside "
+                                     f"the {Y} x {X} px frame; place it on the pillar top.")
+        for k in (self.stiffness_uN_per_um, self.stiffness_right_uN_per_um):
+            if k is not None and not k > 0:
+                raise InputError(f"Pillar stiffness must be > 0 µN/µm (got {k}).")
+        return self
+
+    def points(self) -> dict:
+        return {"left": np.asarray(self.left, float).reshape(-1, 2), "right": np.asarray(self.right, float).reshape(-1, 2)}
+
+    def stiffness(self) -> tuple[float, float] | None:
+        """(k_left, k_right) µN/µm, from the given stiffness or the geometry; None if unknown."""
+        if self.stiffness_uN_per_um is not None:
+            kl = float(self.stiffness_uN_per_um)
+            kr = float(self.stiffness_right_uN_per_um) if self.stiffness_right_uN_per_um is not None else kl
+            return kl, kr
+        if self.E_MPa is not None and self.height_um is not None:
+            k = pillar_stiffness_from_geometry(self.E_MPa, self.height_um, self.force_location_um,
+                                               self.diameter_um, self.width_um, self.thickness_um)
+            kr = float(self.stiffness_right_uN_per_um) if self.stiffness_right_uN_per_um is not None else k
+            return k, kr
+        return None
+
+    def resolved_method(self) -> str:
+        return AUTO_METHOD if self.method == "auto" else self.method
+
+
+def pillar_points_from_mask(labels, radius_fraction: float = 1.0, pad_px: float = 2.0) -> tuple[dict, float]:
+    """Pillar points from a label image (1 = left pillar, 2 = right pillar).
+
+    Returns ``({"left": [[cy, cx]], "right": [[cy, cx]]}, radius_px)``: the label centroids and
+    ``radius_fraction`` × the equivalent-disc radius of the larger label + ``pad_px`` (the disc
+    then holds the pillar-top edge, see :class:`PillarParams`).
+    """
+    lab = np.asarray(labels)
+    if lab.ndim == 3:
+        lab = lab[0]
+    if lab.ndim != 2:
+        raise InputError(f"Pillar mask: expected a 2-D label image, got shape {lab.shape}.")
+    out, radii = {}, []
+    for side, value in (("left", 1), ("right", 2)):
+        m = lab == value
+        if not m.any():
+            raise InputError(f"Pillar mask has no pixel labelled {value} ({side} pillar); use 1 = left, 2 = right.")
+        cy, cx = ndi.center_of_mass(m)
+        out[side] = [[float(cy), float(cx)]]
+        radii.append(np.sqrt(m.sum() / np.pi))
+    return out, float(max(1.0, radius_fraction * max(radii) + pad_px))
+
+
+def estimate_pillar_radius(image, center_yx, max_radius_px: float = 80.0, min_radius_px: float = 4.0,
+                           pad_px: float = 2.5) -> float:
+    """Radius (px) of a disc around ``center_yx`` that just contains the pillar-top edge.
+
+    The edge is the radius of the strongest angle-averaged radial intensity gradient
+    (|mean over 72 directions of ∂I/∂r|, image smoothed with σ = 1 px) between
+    ``min_radius_px`` and ``max_radius_px``; ``pad_px`` is added to include the whole edge.
+    """
+    img = ndi.gaussian_filter(np.asarray(image, np.float64), 1.0)
+    c = np.asarray(center_yx, float)
+    Y, X = img.shape
+    rmax = float(min(max_radius_px, max(c[0], Y - 1 - c[0], c[1], X - 1 - c[1])))
+    if rmax <= min_radius_px + 1:
+        return float(max(min_radius_px, rmax))
+    r = np.arange(0.0, rmax, 0.5)
+    ang = np.linspace(0, 2 * np.pi, 72, endpoint=False)
+    yy = c[0] + r[:, None] * np.sin(ang)[None]
+    xx = c[1] + r[:, None] * np.cos(ang)[None]
+    inside = (yy >= 0) & (yy <= Y - 1) & (xx >= 0) & (xx <= X - 1)
+    vals = ndi.map_coordinates(img, [np.clip(yy, 0, Y - 1), np.clip(xx, 0, X - 1)], order=1)
+    vals = np.where(inside, vals, np.nan)
+    with np.errstate(invalid="ignore"):
+        prof = np.nanmean(vals, axis=1)
+    prof = np.nan_to_num(prof, nan=float(np.nanmean(prof)))
+    g = np.abs(np.gradient(prof, r))
+    ok = r >= min_radius_px
+    r_edge = float(r[ok][np.argmax(g[ok])])
+    return r_edge + pad_px
+
+
+def disc_points(center_yx, radius_px: float) -> np.ndarray:
+    """Integer pixel positions (M, 2) [y, x] within ``radius_px`` of a centre."""
+    c = np.asarray(center_yx, float)
+    r = int(np.ceil(radius_px))
+    oy, ox = np.mgrid[-r:r + 1, -r:r + 1]
+    cy, cx = np.round(c).astype(int)
+    yy, xx = oy + cy, ox + cx
+    keep = (yy - c[0]) ** 2 + (xx - c[1]) ** 2 <= radius_px ** 2
+    return np.column_stack([yy[keep], xx[keep]]).astype(float)
+
+
+# -- local patch trackers ---------------------------------------------------------------------
+
+def _crop_box(center, radius, pad, shape):
+    Y, X = shape
+    r = int(np.ceil(radius)) + int(pad)
+    cy, cx = np.round(np.asarray(center, float)).astype(int)
+    y0, y1 = max(0, cy - r), min(Y, cy + r + 1)
+    x0, x1 = max(0, cx - r), min(X, cx + r + 1)
+    return y0, y1, x0, x1
+
+
+def _frame_crop(frames, t, box, sigma):
+    y0, y1, x0, x1 = box
+    img = np.asarray(frames[int(t)][y0:y1, x0:x1], dtype=np.float64)
+    return ndi.gaussian_filter(img, sigma) if sigma > 0 else img
+
+
+def track_patch_template(frames, center_yx, radius_px: float, reference: int, *, max_disp_px: float = 12.0,
+                         sigma_px: float = 0.7, max_iter: int = 40, tol_px: float = 1e-4,
+                         order=None) -> np.ndarray:
+    """Rigid sub-pixel displacement (T, 2) [dy, dx] px of a disc patch relative to the reference frame.
+
+    Robust Gauss–Newton (Huber weights) on translation + brightness offset, cubic-spline
+    interpolation; frames are visited outward from the reference with a warm start.
+    """
+    T = int(frames.shape[0])
+    shape = tuple(frames.shape[1:3])
+    box = _crop_box(center_yx, radius_px, max_disp_px + 4, shape)
+    ref = _frame_crop(frames, reference, box, sigma_px)
+    pts = disc_points(center_yx, radius_px) - np.array([box[0], box[2]], float)
+    ok = (pts[:, 0] >= 0) & (pts[:, 0] <= ref.shape[0] - 1) & (pts[:, 1] >= 0) & (pts[:, 1] <= ref.shape[1] - 1)
+    pts = pts[ok]
+    if pts.shape[0] < 9:
+        raise InputError(f"Pillar patch at {center_yx} has too few pixels inside the frame; move the point inwards.")
+    ref_vals = ref[pts[:, 0].astype(int), pts[:, 1].astype(int)]
+    disp = np.zeros((T, 2))
+    order = order or (list(range(reference + 1, T)) + list(range(reference - 1, -1, -1)))
+    prev = {reference: np.zeros(2)}
+    for t in order:
+        d = prev.get(t - 1 if t > reference else t + 1, np.zeros(2)).copy()
+        coef = ndi.spline_filter(_frame_crop(frames, t, box, sigma_px), order=3)
+        c = 0.0
+        for _ in range(max_iter):
+            q = pts + d
+            yy, xx = q[:, 0], q[:, 1]
+            v = ndi.map_coordinates(coef, [yy, xx], order=3, prefilter=False, mode="nearest")
+            h = 0.5
+            gy = (ndi.map_coordinates(coef, [yy + h, xx], order=3, prefilter=False, mode="nearest")
+                  - ndi.map_coordinates(coef, [yy - h, xx], order=3, prefilter=False, mode="nearest")) / (2 * h)
+            gx = (ndi.map_coordinates(coef, [yy, xx + h], order=3, prefilter=False, mode="nearest")
+                  - ndi.map_coordinates(coef, [yy, xx - h], order=3, prefilter=False, mode="nearest")) / (2 * h)
+            r = v - ref_vals - c
+            s = 1.4826 * np.median(np.abs(r - np.median(r))) + 1e-12
+            k = 1.345 * s
+            w = np.where(np.abs(r) <= k, 1.0, k / np.maximum(np.abs(r), 1e-300))
+            J = np.column_stack([gy, gx, np.ones_like(gy)])
+            JW = J * w[:, None]
+            H = J.T @ JW
+            g = JW.T @ r
+            try:
+                step = np.linalg.solve(H, g)
+            except np.linalg.LinAlgError:
+                break
+            d = d - step[:2]
+            c = c - step[2]
+            if np.hypot(*np.clip(d, -1e6, 1e6)) > max_disp_px + 2:
+                d = np.clip(d, -max_disp_px, max_disp_px)
+            if np.hypot(step[0], step[1]) < tol_px:
+                break
+        disp[t] = d
+        prev[t] = d
+    return disp
+
+
+def track_patch_phase(frames, center_yx, radius_px: float, reference: int, *, upsample: int = 100,
+                      sigma_px: float = 0.0) -> np.ndarray:
+    """Displacement (T, 2) [dy, dx] px of the square patch around a point by upsampled phase
+    correlation (Hann window) against the reference frame."""
+    from skimage.registration import phase_cross_correlation
+
+    T = int(frames.shape[0])
+    box = _crop_box(center_yx, radius_px, 0, tuple(frames.shape[1:3]))
+    ref = _frame_crop(frames, reference, box, sigma_px)
+    win = np.outer(np.hanning(ref.shape[0]), np.hanning(ref.shape[1]))
+    refw = (ref - ref.mean()) * win
+    disp = np.zeros((T, 2))
+    for t in range(T):
+        if t == reference:
+            continue
+        cur = _frame_crop(frames, t, box, sigma_px)
+        shift, _, _ = phase_cross_correlation(refw, (cur - cur.mean()) * win, upsample_factor=int(upsample),
+                                              normalization=None)
+        disp[t] = -np.asarray(shift, float)
+    return disp
+
+
+# -- pillar tracks -------------------------------------------------------------------------------
+
+@dataclasses.dataclass
+class PillarTracks:
+    """Tracked pillar tops.
+
+    rest_px : {"left": (M, 2), "right": (M, 2)} points at rest (px).
+    displacement_px : (T, 2, 2) [[dy_L, dx_L], [dy_R, dx_R]] mean displacement of each pillar (px).
+    axis_yx : unit vector left → right pillar at rest.
+    fps, pixel_size_um, reference_frame, method.
+    """
+
+    rest_px: dict
+    displacement_px: np.ndarray
+    axis_yx: np.ndarray
+    fps: float
+    pixel_size_um: float
+    reference_frame: int
+    method: str
+    radius_px: dict | None = None
+
+    @property
+    def n_frames(self) -> int:
+        return self.displacement_px.shape[0]
+
+    @property
+    def time_s(self) -> np.ndarray:
+        return np.arange(self.n_frames) / self.fps
+
+    @property
+    def centers_rest_px(self) -> np.ndarray:
+        """(2, 2) mean rest position of the left and right pillar points."""
+        return np.array([self.rest_px["left"].mean(0), self.rest_px["right"].mean(0)])
+
+    @property
+    def positions_px(self) -> np.ndarray:
+        """(T, 2, 2) positions of the pillar centres (px)."""
+        return self.centers_rest_px[None] + self.displacement_px
+
+    @property
+    def deflection_px(self) -> np.ndarray:
+        """(T, 2) inward deflection (left, right) px: left +axis, right −axis."""
+        return np.column_stack([self.displacement_px[:, 0] @ self.axis_yx, -(self.displacement_px[:, 1] @ self.axis_yx)])
+
+    @property
+    def deflection_um(self) -> np.ndarray:
+        return self.deflection_px * self.pixel_size_um
+
+    def force(self, stiffness: tuple[float, float] | float | None) -> ForceTrace:
+        """:class:`ForceTrace` with F = k·δ (µN); deflection only when ``stiffness`` is None."""
+        d = self.deflection_um
+        kl = kr = None
+        if stiffness is not None:
+            kl, kr = (stiffness, stiffness) if np.isscalar(stiffness) else stiffness
+        return ForceTrace(time_s=self.time_s, deflection_left_um=d[:, 0], deflection_right_um=d[:, 1],
+                          stiffness_left_uN_per_um=kl, stiffness_right_uN_per_um=kr)
+
+    def to_csv(self, path):
+        """Write ``pillars.csv``: per frame the pillar-centre positions (px, µm), displacements
+        and inward deflections of both pillars."""
+        p = self.positions_px
+        T = self.n_frames
+        s = self.pixel_size_um
+        dpx = self.deflection_px
+        cols = {
+            "frame": np.arange(T), "time_s": self.time_s,
+            "left_y_px": p[:, 0, 0], "left_x_px": p[:, 0, 1], "right_y_px": p[:, 1, 0], "right_x_px": p[:, 1, 1],
+            "left_y_um": p[:, 0, 0] * s, "left_x_um": p[:, 0, 1] * s,
+            "right_y_um": p[:, 1, 0] * s, "right_x_um": p[:, 1, 1] * s,
+            "left_dy_px": self.displacement_px[:, 0, 0], "left_dx_px": self.displacement_px[:, 0, 1],
+            "right_dy_px": self.displacement_px[:, 1, 0], "right_dx_px": self.displacement_px[:, 1, 1],
+            "deflection_left_px": dpx[:, 0], "deflection_right_px": dpx[:, 1],
+            "deflection_left_um": dpx[:, 0] * s, "deflection_right_um": dpx[:, 1] * s,
+        }
+        buf = io.StringIO()
+        buf.write(",".join(cols) + "\n")
+        np.savetxt(buf, np.column_stack(list(cols.values())), delimiter=",", fmt=["%d"] + ["%.6f"] * (len(cols) - 1))
+        return atomic_write_text(path, buf.getvalue())
+
+
+def track_pillars(frames, params: PillarParams, reference: int, fps: float, pixel_size_um: float, *,
+                  flow_tracks=None, flow_params=None, progress=None) -> PillarTracks:
+    """Track both pillars (see the module docstring for the methods).
+
+    ``flow_tracks`` (method "flow" only): (T, M, 2) positions of the pillar disc pixels
+    tracked with the VPs' flow, ordered left discs then right discs as :func:`pillar_flow_points`
+    returns them; computed here with :func:`core.tracking.track_points` if not given.
+    ``progress(done, total)`` is called once per pillar point.
+    """
+    if not fps or fps <= 0:
+        raise MetadataError("Pillar tracking needs the frame rate; pass --fps (frames/s).")
+    if not pixel_size_um or pixel_size_um <= 0:
+        raise MetadataError("Pillar deflection in µm needs the pixel size; pass --pixel-size (µm/px).")
+    shape = tuple(frames.shape[1:3])
+    params.validate(shape)
+    pts = params.points()
+    T = int(frames.shape[0])
+    if not 0 <= int(reference) < T:
+        raise InputError(f"Reference frame {reference} is outside the video (0..{T - 1}).")
+    method = params.resolved_method()
+    axis = axis_from_points(pts["left"].mean(0), pts["right"].mean(0))
+    radius = resolve_radius(frames, params, reference)
+    disp = np.zeros((T, 2, 2))
+    if method == "flow":
+        fpts, owner = pillar_flow_points(params, radius)
+        if flow_tracks is None:
+            from .tracking import track_points
+
+            flow_tracks = track_points(frames, fpts, flow_params, reference=reference, quality=False).positions_px
+        flow_tracks = np.asarray(flow_tracks, float)
+        d = flow_tracks - fpts[None]
+        for j in (0, 1):
+            disp[:, j] = d[:, owner == j].mean(axis=1)
+    else:
+        total = len(pts["left"]) + len(pts["right"])
+        done = 0
+        for j, side in enumerate(("left", "right")):
+            ds = []
+            for c in pts[side]:
+                if method == "template":
+                    ds.append(track_patch_template(frames, c, radius[side], int(reference)))
+                else:
+                    ds.append(track_patch_phase(frames, c, radius[side], int(reference)))
+                done += 1
+                if progress is not None:
+                    progress(done, total)
+            disp[:, j] = np.mean(ds, axis=0)
+    return PillarTracks(rest_px=pts, displacement_px=disp, axis_yx=axis, fps=float(fps),
+                        pixel_size_um=float(pixel_size_um), reference_frame=int(reference), method=method,
+                        radius_px=radius)
+
+
+def resolve_radius(frames, params: PillarParams, reference: int) -> dict:
+    """Disc radius (px) per pillar: ``params.radius_px`` or the automatic estimate (mean over
+    the pillar's points) on the reference frame."""
+    if params.radius_px is not None:
+        return {"left": float(params.radius_px), "right": float(params.radius_px)}
+    img = np.asarray(frames[int(reference)], np.float64)
+    pts = params.points()
+    return {side: float(np.mean([estimate_pillar_radius(img, c, params.max_radius_px) for c in pts[side]]))
+            for side in ("left", "right")}
+
+
+def pillar_flow_points(params: PillarParams, radius: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels (M, 2) of all pillar discs and their owner (0 = left, 1 = right), for method "flow"."""
+    pts = params.points()
+    allp, owner = [], []
+    for j, side in enumerate(("left", "right")):
+        for c in pts[side]:
+            dp = disc_points(c, radius[side])
+            allp.append(dp)
+            owner.append(np.full(len(dp), j))
+    return np.concatenate(allp), np.concatenate(owner)
+
+
+def force_trace(pillar_tracks: PillarTracks, params: PillarParams) -> ForceTrace:
+    """ForceTrace of tracked pillars; warns (:class:`NoStiffnessWarning`) and returns
+    deflections only when no stiffness or geometry is given."""
+    k = params.stiffness()
+    if k is None:
+        warnings.warn("No pillar stiffness given (--pillar-stiffness or geometry): reporting pillar deflections "
+                      "only, no force.", NoStiffnessWarning, stacklevel=2)
+    return pillar_tracks.force(k)

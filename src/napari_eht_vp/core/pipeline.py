@@ -1,0 +1,317 @@
+"""``run_track``: the one tracking pipeline behind ``eht-vp track`` and the napari widget.
+
+Steps: read the video (or take frames) → physical metadata (fps, µm/px; explicit values
+override the file's) → ROI (given, from the session, or suggested) → tissue axis (pillar
+to pillar; the ROI's long axis without pillars) → VP grid (or the session's edited
+particles) → reference frame (one for everything) → optical flow on the ROI bbox + margin
+and particle tracks → pillar tracking, deflection, force → beats in the force and in the mean
+displacement → run folder (``tracks.csv``, ``pillars.csv``, ``force.csv``, ``beats.csv``,
+``summary.json``).
+
+Progress and cancelling: ``progress(done, total)`` is called after every flow frame and
+every pillar; raising any exception from it aborts the run (nothing is written).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import warnings
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .beats import BeatParams, BeatResult, beats_to_csv, detect_beats
+from .errors import InputError, MetadataError
+from .flow import FlowParams
+from .particles import GridParams, ParticleGrid, make_grid
+from .pillars import (PillarParams, PillarTracks, force_trace, pillar_flow_points, resolve_radius,
+                      track_pillars)
+from .roi import check_roi, expand_bbox, roi_bbox, suggest_roi
+from .rundir import ForceTrace, RunData, make_summary, write_json, write_run
+from .session import Session
+from .tracking import DOUBTFUL_QUALITY, FlowCache, resolve_reference, track_points
+from .tracks import Tracks, axis_from_points
+
+__all__ = ["run_track", "track_recording", "TrackResult", "roi_axis", "mean_displacement_um"]
+
+
+@dataclasses.dataclass
+class TrackResult:
+    """Everything :func:`run_track` computed (``run`` is what was written)."""
+
+    run: RunData
+    grid: ParticleGrid
+    pillars: PillarTracks | None
+    force: ForceTrace | None
+    beats: dict
+    session: Session
+
+
+def roi_axis(roi_yx) -> np.ndarray:
+    """Long axis (unit (y, x)) of an ROI polygon from its second moments, pointing to +x."""
+    p = np.asarray(roi_yx, float)
+    c = p - p.mean(0)
+    w, v = np.linalg.eigh(c.T @ c)
+    a = v[:, int(np.argmax(w))]
+    if a[1] < 0 or (a[1] == 0 and a[0] < 0):
+        a = -a
+    return a / np.hypot(*a)
+
+
+def mean_displacement_um(tracks: Tracks, min_quality: float = DOUBTFUL_QUALITY) -> np.ndarray:
+    """(T,) mean displacement magnitude (µm) of the trustworthy particles (all if none is)."""
+    d = np.hypot(*np.moveaxis(tracks.displacement_um, -1, 0))  # (T, N)
+    good = tracks.quality >= min_quality
+    if good.sum() == 0:
+        good = np.ones_like(good)
+    return d[:, good].mean(axis=1)
+
+
+def _load_video(video, fps, pixel_size_um, channel=None, z=None):
+    from .video import Video, read_video
+
+    if isinstance(video, (str, Path)):
+        v = read_video(video, channel=channel, z=z)
+    elif isinstance(video, Video):
+        v = video
+    else:
+        arr = np.asarray(video)
+        if arr.ndim != 3:
+            raise InputError(f"Expected a (T, Y, X) frame stack, got shape {arr.shape}.")
+        v = Video.from_array(arr)
+    if fps is not None or pixel_size_um is not None:
+        v = v.with_metadata(fps=fps, pixel_size_um=pixel_size_um)
+    return v
+
+
+def _reference_info_summary(info: dict) -> dict:
+    keep = ("method", "reference_frame", "interval", "starts_at_rest", "threshold", "active")
+    return {k: info[k] for k in keep if k in info}
+
+
+def run_track(video=None, session=None, **kwargs) -> RunData:
+    """Track a recording and write its run folder; returns the :class:`RunData`.
+
+    Same arguments as :func:`track_recording` (which also returns the grid, the pillar tracks
+    and the beat results).
+    """
+    return track_recording(video, session, **kwargs).run
+
+
+def track_recording(
+    video=None,
+    session: Session | str | Path | None = None,
+    *,
+    out_dir=None,
+    roi=None,
+    auto_roi: bool = False,
+    pillars: PillarParams | dict | None = None,
+    grid: GridParams | None = None,
+    particles: ParticleGrid | None = None,
+    fps: float | None = None,
+    pixel_size_um: float | None = None,
+    flow: FlowParams | None = None,
+    beats: BeatParams | None = None,
+    progress: Callable[[int, int], object] | None = None,
+    cache: FlowCache | None = None,
+    truth: dict | None = None,
+    command: str = "track",
+) -> TrackResult:
+    """Track a recording and (if ``out_dir`` is given) write its run folder.
+
+    Parameters
+    ----------
+    video : path, :class:`core.video.Video` or (T, Y, X) array; default ``session.video``.
+    session : :class:`Session` (or the path of a session file) with the inputs; explicit
+        keyword arguments override its fields.
+    out_dir : run folder to write (None: compute only).
+    roi : (K, 2) polygon [y, x] px (or 2 rectangle corners).
+    auto_roi : suggest the ROI from the video (:func:`core.roi.suggest_roi`) when none is given.
+    pillars : :class:`PillarParams` or ``{"left": [[y, x], ...], "right": [...]}``; without
+        pillar points only the tracks (and displacement beats) are produced.
+    grid : :class:`GridParams`; particles : an edited :class:`ParticleGrid` (overrides the grid).
+    fps, pixel_size_um : override the video metadata (frames/s, µm/px).
+    flow : :class:`FlowParams`; beats : :class:`BeatParams`.
+    progress : ``progress(done, total)``; raise from it to cancel.
+    cache : a :class:`FlowCache` to keep the flows for :func:`core.tracking.retrack`.
+    truth : ground-truth description stored in ``summary.json`` (synthetic runs).
+
+    Returns
+    -------
+    :class:`TrackResult` (``.run`` is the :class:`RunData`).
+
+    Raises
+    ------
+    MetadataError : fps or pixel size unknown (names --fps / --pixel-size).
+    InputError : no ROI, bad ROI/grid/pillar points, ...
+    """
+    if isinstance(session, (str, Path)):
+        session = Session.load(session)
+    s = dataclasses.replace(session) if session is not None else Session()
+    # explicit arguments override the session
+    if video is None:
+        video = s.video
+    if video is None:
+        raise InputError("No video given; pass VIDEO (or a session with a video path).")
+    if fps is not None:
+        s.fps = float(fps)
+    if pixel_size_um is not None:
+        s.pixel_size_um = float(pixel_size_um)
+    if grid is not None:
+        s.grid = grid
+    if flow is not None:
+        s.flow = flow
+    if beats is not None:
+        s.beats = beats
+    if isinstance(pillars, dict):
+        base = s.pillars if s.pillars is not None else PillarParams()
+        pillars = base.replace(left=pillars.get("left"), right=pillars.get("right"))
+    if pillars is not None:
+        s.pillars = pillars
+    v = _load_video(video, s.fps, s.pixel_size_um, s.channel, s.z)
+    fps_ = v.require_fps()
+    px = v.require_pixel_size()
+    s.fps, s.pixel_size_um = float(fps_), float(px)
+    if isinstance(video, (str, Path)):
+        s.video = str(video)
+    frames = v.data
+    T = v.n_frames
+    shape = tuple(int(n) for n in v.shape[1:3])
+    if T < 2:
+        raise InputError(f"The recording has {T} frame(s); tracking needs at least 2.")
+
+    have_pillars = s.pillars is not None and s.pillars.left is not None and s.pillars.right is not None
+    if have_pillars:
+        s.pillars.validate(shape)
+    pillar_pts = s.pillars.points() if have_pillars else None
+
+    # ROI
+    if roi is not None:
+        s.roi = np.asarray(roi, float).tolist()
+    if s.roi is None and particles is None and s.particles is None:
+        if not auto_roi:
+            raise InputError("No ROI: pass --roi ROI.json, --auto-roi, or a session with an ROI.")
+        s.roi = suggest_roi(frames, pillars=pillar_pts).tolist()
+    if s.roi is not None:
+        roi_poly = check_roi(s.roi, shape)
+    else:
+        roi_poly = None
+
+    # axis
+    if have_pillars:
+        axis = axis_from_points(pillar_pts["left"].mean(0), pillar_pts["right"].mean(0))
+    elif roi_poly is not None:
+        axis = roi_axis(roi_poly)
+    else:
+        axis = np.array([0.0, 1.0])
+
+    # particles
+    if particles is None and s.particles is not None:
+        sp = s.particles
+        particles = ParticleGrid(positions_px=sp["positions_px"], track_id=sp["track_id"], row=sp["row"],
+                                 col=sp["col"], n_rows=int(max(sp["row"], default=-1)) + 1,
+                                 n_cols=int(max(sp["col"], default=-1)) + 1, axis_yx=axis, params=s.grid)
+    if particles is None:
+        particles = make_grid(roi_poly, axis, s.grid, pixel_size_um=px, shape_yx=shape)
+    s.set_particles(particles.positions_px, particles.track_id, particles.row, particles.col)
+    vp = particles.positions_px
+    bad = (vp[:, 0] < 0) | (vp[:, 0] > shape[0] - 1) | (vp[:, 1] < 0) | (vp[:, 1] > shape[1] - 1)
+    if bad.any():
+        raise InputError(f"{int(bad.sum())} virtual particle(s) lie outside the {shape[0]} x {shape[1]} px frame.")
+
+    # flow domain and reference frame
+    fp = s.flow
+    region = roi_poly if roi_poly is not None else vp
+    bbox = roi_bbox(np.vstack([np.asarray(region).reshape(-1, 2), vp]), shape, margin_px=fp.roi_margin_px)
+    ref, rinfo = resolve_reference(frames, fp, bbox)
+    pillar_method = s.pillars.resolved_method() if have_pillars else None
+    extra = None
+    radius = None
+    if have_pillars:
+        radius = resolve_radius(frames, s.pillars, ref)
+    if pillar_method == "flow":
+        extra, _owner = pillar_flow_points(s.pillars, radius)
+        bbox = roi_bbox(np.vstack([np.array([[bbox[0], bbox[2]], [bbox[1] - 1, bbox[3] - 1]]), extra]), shape,
+                        margin_px=0)
+        bbox = expand_bbox(bbox, fp.roi_margin_px // 2, shape)
+
+    n_pillar_steps = (len(pillar_pts["left"]) + len(pillar_pts["right"])) if (have_pillars and pillar_method != "flow") else 0
+    total = T + n_pillar_steps
+
+    def flow_progress(done, _tot):
+        if progress is not None:
+            progress(done, total)
+
+    all_pts = vp if extra is None else np.vstack([vp, extra])
+    res = track_points(frames, all_pts, fp, bbox, reference=ref, progress=flow_progress, cache=cache)
+    n_vp = vp.shape[0]
+    quality = res.quality[:n_vp]
+    tracks = Tracks(positions_px=res.positions_px[:, :n_vp], track_id=particles.track_id, row=particles.row,
+                    col=particles.col, fps=fps_, pixel_size_um=px, axis_yx=axis, reference_frame=ref,
+                    quality=quality)
+
+    # pillars and force
+    ptracks = force = None
+    if have_pillars:
+        def pillar_progress(done, _tot):
+            if progress is not None:
+                progress(T + done, total)
+
+        ptracks = track_pillars(frames, s.pillars, ref, fps_, px,
+                                flow_tracks=res.positions_px[:, n_vp:] if extra is not None else None,
+                                flow_params=fp, progress=pillar_progress)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            force = force_trace(ptracks, s.pillars)
+        for w in caught:
+            warnings.warn(w.message, w.category, stacklevel=2)
+
+    # beats
+    beat_results: dict[str, BeatResult] = {}
+    disp = mean_displacement_um(tracks)
+    if force is not None:
+        if force.has_force:
+            beat_results["force"] = detect_beats(force.force_uN, fps_, s.beats, name="force_uN", unit="uN")
+        else:
+            defl = 0.5 * (force.deflection_left_um + force.deflection_right_um)
+            beat_results["deflection"] = detect_beats(defl, fps_, s.beats, name="deflection_um", unit="um")
+    beat_results["displacement"] = detect_beats(disp, fps_, s.beats, name="mean_displacement_um", unit="um")
+
+    stiff = s.pillars.stiffness() if have_pillars else None
+    summary = make_summary(
+        command,
+        fps=fps_, pixel_size_um=px, axis_yx=axis.tolist(), reference_frame=int(ref),
+        reference_info=_reference_info_summary(rinfo),
+        video={"path": str(video) if isinstance(video, (str, Path)) else None, "shape": list(v.shape),
+               "dtype": str(getattr(frames, "dtype", "")), "n_frames": T},
+        roi=roi_poly.tolist() if roi_poly is not None else None,
+        grid={**s.grid.to_dict(), "n_particles": int(n_vp), "n_rows": int(particles.n_rows),
+              "n_cols": int(particles.n_cols)},
+        flow={**fp.to_dict(), "bbox": list(map(int, res.bbox))},
+        pillars=({"left": pillar_pts["left"].tolist(), "right": pillar_pts["right"].tolist()} if have_pillars else None),
+        pillar_tracking=({"method": ptracks.method, "radius_px": ptracks.radius_px,
+                          "params": s.pillars.to_dict(),
+                          "peak_deflection_left_px": float(np.max(ptracks.deflection_px[:, 0])),
+                          "peak_deflection_right_px": float(np.max(ptracks.deflection_px[:, 1]))}
+                         if ptracks is not None else None),
+        pillar_stiffness_uN_per_um=(list(stiff) if stiff is not None and stiff[0] != stiff[1]
+                                    else (stiff[0] if stiff is not None else None)),
+        quality={"doubtful_threshold": DOUBTFUL_QUALITY, "n_doubtful": int((quality < DOUBTFUL_QUALITY).sum()),
+                 "median": float(np.median(quality))},
+        beats={k: b.to_dict() for k, b in beat_results.items()},
+        metrics={k: {"rate_hz": b.rate_hz, **b.mean, "n_beats": b.n_beats, "n_complete": b.n_complete}
+                 for k, b in beat_results.items()},
+        session=s.to_dict(),
+        truth=truth,
+    )
+    path = None
+    if out_dir is not None:
+        path = write_run(out_dir, tracks, force, summary)
+        if ptracks is not None:
+            ptracks.to_csv(Path(path) / "pillars.csv")
+        beats_to_csv(Path(path) / "beats.csv", list(beat_results.values()))
+        s.save(Path(path) / "session.json")
+    run = RunData(path=Path(path) if path is not None else None, tracks=tracks, force=force, summary=summary)
+    return TrackResult(run=run, grid=particles, pillars=ptracks, force=force, beats=beat_results, session=s)
