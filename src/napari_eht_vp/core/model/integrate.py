@@ -1,0 +1,350 @@
+"""Time integration of the overdamped network: ``simulate(network, params, t_s) -> SimResult``.
+
+Dynamics (inertia neglected, one global drag γ per node, pillar nodes ``gamma_pillar``)::
+
+    Γ·v + C(x)·v = F_spring(x) + F_active(x, t)       (C: assembled Kelvin–Voigt dashpots)
+
+* ``integrator="implicit"`` (default): BDF2 (``implicit_order=2``; the first step is backward
+  Euler) or backward Euler (``implicit_order=1``), both A-stable, so any γ and Δt work. Each
+  step solves the nonlinear equations exactly (to 1e-10 µm) by Newton iterations with the sparse
+  analytic Jacobian ``Γ/(h·c) + C/(h·c) + K(x)`` (``scipy.sparse.linalg.splu``). The
+  factorisation is reused across iterations and steps while it keeps converging fast (contraction
+  < 0.3 per iteration) and refreshed otherwise, so a beat costs a few factorisations. The dashpot
+  forces use the same implicit velocity ``v = (x − history)/(h·c)``, i.e. the velocity-dependent
+  (DAE-like) system is solved consistently, not lagged. A step that fails to converge is halved
+  (adaptive sub-stepping).
+* ``integrator="explicit"``: forward Euler as in the study, ``x ← x + Δt·v`` with
+  ``(Γ + C(x))·v = F(x, t)`` solved at every step when dashpots are present. Stable only for
+  ``Δt < 2/λ_max`` of the generalised eigenproblem ``K·φ = λ·(Γ + C)·φ`` (= 2γ/λ_max(K) for
+  uniform drag without dashpots). The limit is estimated with the stiffness at rest plus the
+  geometric stiffness of the peak active tension; a larger Δt is refused (:class:`InputError`),
+  one above 80 % of it warns (:class:`StabilityWarning`).
+
+Output is sampled exactly at the requested times ``t_s``: every output interval is split into an
+integer number of equal internal steps no longer than ``dt_s`` (or ``max_dt_s``). The network
+is at rest (reference geometry, zero velocity) at ``t_s[0]``; active tension is evaluated at
+absolute times, so ``t_s`` should start before the first activation for a rest reference.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse.linalg as spla
+
+from ..errors import EHTError, InputError
+from .effects import make_setup
+from .forces import Mechanics
+from .network import Network
+from .params import ModelParams
+from .results import SimResult
+
+
+class SimulationError(EHTError, FloatingPointError):
+    """The integrator could not advance (Newton failed even after step halving).
+
+    Also a :class:`FloatingPointError`, so fitters can treat a diverging trial point as invalid.
+    """
+
+
+class StabilityWarning(UserWarning):
+    """The explicit Euler step is close to its stability limit."""
+
+
+_XTOL_UM = 1e-10
+_MAX_ITER = 25
+_MAX_HALVINGS = 12
+
+
+def _as_params(params) -> ModelParams:
+    if params is None:
+        return ModelParams()
+    if isinstance(params, ModelParams):
+        return params
+    return ModelParams.from_dict(params)
+
+
+def _time_grid(t: np.ndarray, dt: float):
+    """Internal step times and the index of every output time in them."""
+    gaps = np.diff(t)
+    n = np.maximum(1, np.ceil(gaps / dt - 1e-9).astype(int))
+    pieces = [t[:1]]
+    for k in range(gaps.size):
+        pieces.append(t[k] + gaps[k] * np.arange(1, n[k] + 1) / n[k])
+    steps = np.concatenate(pieces)
+    out_index = np.concatenate([[0], np.cumsum(n)])
+    steps[out_index] = t  # exact output times
+    return steps, out_index
+
+
+def _tension_kPa(twitch, t: np.ndarray, delay_s: np.ndarray) -> np.ndarray:
+    """Active tension (kPa) at times t (S,) for elements with delays (E,): shape (S, E)."""
+    if delay_s.size == 0:
+        return np.zeros((t.size, 0))
+    if np.all(delay_s == delay_s[0]):
+        tv = np.asarray(twitch.tension_kPa(t, delay_s=float(delay_s[0])), float).reshape(t.size)
+        return np.repeat(tv[:, None], delay_s.size, axis=1)
+    out = np.asarray(twitch.tension_kPa(t[:, None], delay_s=delay_s[None, :]), float)
+    return out.reshape(t.size, delay_s.size)
+
+
+def _check_times(t_s) -> np.ndarray:
+    t = np.asarray(t_s, float).reshape(-1)
+    if t.size < 1 or not np.all(np.isfinite(t)):
+        raise InputError("simulate: t_s must be a non-empty array of finite times (s).")
+    if t.size > 1 and np.any(np.diff(t) <= 0):
+        raise InputError("simulate: t_s must be strictly increasing (s).")
+    return t
+
+
+def stable_dt_explicit(network: Network, params=None, t_s=None) -> float:
+    """Largest stable forward-Euler step (s): 2/λ_max of K·φ = λ·(Γ + C)·φ.
+
+    K is the tangent stiffness at rest including the geometric stiffness of the peak active
+    tension reached over ``t_s`` (if given); Γ the node drag; C the assembled dashpots.
+    """
+    params = _as_params(params)
+    setup = make_setup(network, params)
+    mech = Mechanics(network, params, setup)
+    return _stable_dt(mech, params, None if t_s is None else _check_times(t_s))
+
+
+def _stable_dt(mech: Mechanics, params: ModelParams, t) -> float:
+    act = np.zeros(mech.active_idx.size)
+    if t is not None and mech.active_idx.size:
+        tk = _tension_kPa(params.twitch, t, mech.delay_s) * 1e-3 * mech.active_area[None, :]
+        act = tk[int(np.argmax(np.abs(tk).sum(axis=1)))]
+    K = mech.stiffness_matrix(active_uN=act)
+    D = mech.damping_matrix()
+    n = K.shape[0]
+    if n <= 3000:
+        lam = scipy.linalg.eigh(K.toarray(), D.toarray(), eigvals_only=True, subset_by_index=[n - 1, n - 1])[0]
+    else:
+        lam = spla.eigsh(K, k=1, M=D.tocsc(), which="LA", return_eigenvectors=False)[0]
+    return float(2.0 / lam) if lam > 0 else np.inf
+
+
+class _Implicit:
+    """BDF2 / backward-Euler stepper with a reusable sparse LU factorisation."""
+
+    def __init__(self, mech: Mechanics, twitch, order: int):
+        self.m = mech
+        self.twitch = twitch
+        self.order = order
+        self.lu = None
+        self.lu_shift = None
+        self.n_fact = 0
+        self.n_iter = 0
+        self.n_halvings = 0
+        self.gam = mech.gamma[:, None]
+        self.k_diag = np.zeros(2 * mech.M)
+        self.k_diag[2 * mech.N:] = np.repeat(mech.k_pillar, 2)
+
+    def _factor(self, U, V, hc, act):
+        m = self.m
+        d, L, u = m.geometry(U)
+        f_el, f_act, f_visc, dfdL = m.tensions(L, u, act, V)
+        J = m.jacobian(L, u, f_el + f_act + f_visc, dfdL + m.c / hc, np.repeat(m.gamma, 2) / hc + self.k_diag)
+        self.lu = spla.splu(J, permc_spec="COLAMD")
+        self.lu_shift = hc
+        self.n_fact += 1
+
+    def step(self, U_n, U_nm1, h, h_prev, act):
+        """One step of size h from U_n (U_nm1: previous state or None). Returns (U, V) or None."""
+        m = self.m
+        if self.order == 2 and U_nm1 is not None:
+            w = h / h_prev
+            a = (1 + w) ** 2 / (1 + 2 * w)
+            b = w * w / (1 + 2 * w)
+            cB = (1 + w) / (1 + 2 * w)
+            Z = a * U_n - b * U_nm1
+            U = U_n + w * (U_n - U_nm1)
+        else:
+            cB = 1.0
+            Z = U_n
+            U = U_n + (0.0 if U_nm1 is None else (h / h_prev) * (U_n - U_nm1))
+        hc = h * cB
+        refreshed = False
+        if self.lu is None or self.lu_shift != hc:
+            self._factor(U, (U - Z) / hc, hc, act)
+            refreshed = True
+        prev = np.inf
+        for _ in range(_MAX_ITER):
+            V = (U - Z) / hc
+            d, L, u = m.geometry(U)
+            f_el, f_act, f_visc, _ = m.tensions(L, u, act, V)
+            F = m.node_forces(U, f_el + f_act + f_visc, u)
+            R = self.gam * V - F
+            delta = self.lu.solve(-R.ravel()).reshape(-1, 2)
+            U = U + delta
+            self.n_iter += 1
+            nd = float(np.max(np.abs(delta)))
+            if not np.isfinite(nd):
+                return None
+            if nd <= _XTOL_UM * (1.0 + float(np.max(np.abs(U)))):
+                return U, (U - Z) / hc
+            if nd > 0.3 * prev:  # slow (stale Jacobian) or diverging
+                if not refreshed:
+                    self._factor(U, (U - Z) / hc, hc, act)
+                    refreshed = True
+                    prev = np.inf
+                    continue
+                if nd > prev:
+                    return None
+            prev = nd
+        return None
+
+    def advance(self, U_n, U_nm1, t0, t1, h_prev, act1, depth=0):
+        """Step from t0 to t1, halving on failure. Returns (U, V, U_before, h_last)."""
+        h = t1 - t0
+        res = self.step(U_n, U_nm1, h, h_prev, act1)
+        if res is not None:
+            return res[0], res[1], U_n, h
+        if depth >= _MAX_HALVINGS:
+            raise SimulationError(
+                f"simulate: Newton iterations did not converge at t = {t1:.6g} s even with a step of {h:.3g} s; "
+                "check the parameters (e.g. a negative stiffness, or a tension that buckles the network)."
+            )
+        self.n_halvings += 1
+        self.lu = None
+        tm = 0.5 * (t0 + t1)
+        act_m = _tension_kPa(self.twitch, np.array([tm]), self.m.delay_s)[0] * 1e-3 * self.m.active_area
+        Um, Vm, Ub, hl = self.advance(U_n, U_nm1, t0, tm, h_prev, act_m, depth + 1)
+        return self.advance(Um, Ub, tm, t1, hl, act1, depth + 1)
+
+
+def simulate(network: Network, params=None, t_s=None) -> SimResult:
+    """Simulate the network on the output time base ``t_s`` (s).
+
+    Parameters
+    ----------
+    network : :class:`Network` (rest geometry; the state at ``t_s[0]``).
+    params : :class:`ModelParams` or its ``to_dict()`` (effects included).
+    t_s : (T,) strictly increasing output times (s), e.g. ``np.arange(n_frames) / fps``.
+
+    Returns
+    -------
+    :class:`SimResult` sampled exactly at ``t_s``.
+    """
+    if not isinstance(network, Network):
+        raise InputError(f"simulate: expected a Network, got {type(network).__name__}.")
+    params = _as_params(params)
+    if t_s is None:
+        raise InputError("simulate: give the output times t_s (s), e.g. np.arange(n_frames) / fps.")
+    t = _check_times(t_s)
+    setup = make_setup(network, params)
+    mech = Mechanics(network, params, setup)
+    M = mech.M
+    T = t.size
+    info = {"integrator": params.integrator}
+
+    if params.integrator == "explicit":
+        dt_crit = _stable_dt(mech, params, t)
+        dt = 0.5 * dt_crit if params.dt_s is None else float(params.dt_s)
+        steps, out_index = _time_grid(t, dt)
+        h_max = float(np.max(np.diff(steps))) if steps.size > 1 else 0.0
+        if h_max >= dt_crit:
+            raise InputError(
+                f"simulate: explicit Euler step {h_max:.3g} s exceeds the stable limit 2γ/λ_max = {dt_crit:.3g} s "
+                f"for this network; use integrator='implicit' (stable for any step) or dt_s < {dt_crit:.3g}."
+            )
+        if h_max > 0.8 * dt_crit:
+            warnings.warn(
+                f"explicit Euler step {h_max:.3g} s is above 80 % of the stable limit {dt_crit:.3g} s; "
+                "expect slowly decaying oscillations (use integrator='implicit' or a smaller dt_s).",
+                StabilityWarning, stacklevel=2,
+            )
+        if steps.size > 5_000_000:
+            raise InputError(
+                f"simulate: the explicit integrator would need {steps.size} steps (stable limit {dt_crit:.3g} s); "
+                "use integrator='implicit'."
+            )
+        info.update(dt_s=h_max, dt_stable_s=dt_crit)
+    else:
+        dt = params.max_dt_s if params.dt_s is None else float(params.dt_s)
+        steps, out_index = _time_grid(t, dt)
+        info.update(dt_s=float(np.max(np.diff(steps))) if steps.size > 1 else 0.0, order=params.implicit_order)
+
+    act = _tension_kPa(params.twitch, steps, mech.delay_s) * 1e-3 * mech.active_area[None, :]  # (S, Ea) µN
+    U_out = np.zeros((T, M, 2))
+    V_out = np.zeros((T, M, 2))
+    is_out = np.zeros(steps.size, bool)
+    is_out[out_index] = True
+    slot = np.cumsum(is_out) - 1
+
+    U = np.zeros((M, 2))
+    if params.integrator == "explicit":
+        D_lu = None
+        for s in range(steps.size):
+            d, L, u = mech.geometry(U)
+            f_el, f_act, _, _ = mech.tensions(L, u, act[s])
+            F = mech.node_forces(U, f_el + f_act, u)
+            if mech.has_dashpots:
+                D_lu = spla.splu(mech.damping_matrix(U), permc_spec="COLAMD")
+                V = D_lu.solve(F.ravel()).reshape(M, 2)
+            else:
+                V = F / mech.gamma[:, None]
+            if is_out[s]:
+                U_out[slot[s]] = U
+                V_out[slot[s]] = V
+            if s + 1 < steps.size:
+                U = U + (steps[s + 1] - steps[s]) * V
+        info.update(n_steps=int(steps.size - 1))
+    else:
+        stepper = _Implicit(mech, params.twitch, params.implicit_order)
+        U_prev, h_prev = None, None
+        for s in range(steps.size - 1):
+            U_new, V_new, U_before, h_last = stepper.advance(U, U_prev, steps[s], steps[s + 1], h_prev, act[s + 1])
+            U_prev, U, h_prev = U_before, U_new, h_last
+            if is_out[s + 1]:
+                U_out[slot[s + 1]] = U
+                V_out[slot[s + 1]] = V_new
+        if mech.has_dashpots:  # consistent initial velocity for the output at t_s[0]
+            d, L, u = mech.geometry(U_out[0])
+            f_el, f_act, _, _ = mech.tensions(L, u, act[0])
+            F = mech.node_forces(U_out[0], f_el + f_act, u)
+            V_out[0] = spla.spsolve(mech.damping_matrix(U_out[0]), F.ravel()).reshape(M, 2)
+        info.update(n_steps=int(steps.size - 1), newton_iterations=stepper.n_iter,
+                    factorisations=stepper.n_fact, halvings=stepper.n_halvings)
+
+    return _assemble(network, params, mech, t, U_out, V_out, act[out_index], info)
+
+
+def _assemble(network, params, mech: Mechanics, t, U_out, V_out, act_out, info) -> SimResult:
+    N, M = mech.N, mech.M
+    T = t.size
+    E = mech.i.size
+    # element forces at the output times, vectorised over time
+    dU = (mech.B @ U_out.transpose(1, 0, 2).reshape(M, 2 * T)).reshape(E, T, 2).transpose(1, 0, 2)
+    d = mech.d0[None] + dU
+    L = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
+    u = d / L[..., None]
+    from .forces import stiffening
+
+    g, _ = stiffening(L / mech.L0[None] - 1.0, mech.beta)
+    passive = mech.EA[None] * g
+    active = np.zeros((T, E))
+    active[:, mech.active_idx] = act_out
+    if mech.has_dashpots:
+        dV = (mech.B @ V_out.transpose(1, 0, 2).reshape(M, 2 * T)).reshape(E, T, 2).transpose(1, 0, 2)
+        viscous = mech.c[None] * np.einsum("tei,tei->te", u, dV)
+    else:
+        viscous = np.zeros((T, E))
+    drift = (t - t[0])[:, None] * mech.drift_um_s[None, :]
+    axis = network.axis_yx
+    pdisp = U_out[:, N:] + drift[:, None, :]  # observed, incl. drift
+    defl_l = pdisp[:, 0] @ axis
+    defl_r = -(pdisp[:, 1] @ axis)
+    kl, kr = mech.k_pillar
+    return SimResult(
+        time_s=t.copy(),
+        positions_um=network.positions_um[None] + U_out[:, :N] + drift[:, None, :],
+        pillar_displacement_um=pdisp,
+        deflection_left_um=defl_l, deflection_right_um=defl_r,
+        force_left_uN=kl * defl_l, force_right_uN=kr * defl_r,
+        element_active_force_uN=active, element_passive_force_uN=passive, element_viscous_force_uN=viscous,
+        drift_um=drift, stiffness_left_uN_per_um=float(kl), stiffness_right_uN_per_um=float(kr),
+        network=network, params=params, info=info,
+    )

@@ -1,0 +1,132 @@
+"""Parameters of the mechanical model (one serialisable :class:`ModelParams`)."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError
+from ..params import Params
+from ..twitch import HillTwitch, TraceTwitch
+
+INTEGRATORS = ("implicit", "explicit")
+
+
+def twitch_from_dict(data) -> Any:
+    """HillTwitch or TraceTwitch from its ``to_dict()`` (TraceTwitch is recognised by ``time_s``)."""
+    if data is None:
+        return HillTwitch()
+    if not isinstance(data, dict):
+        return data  # any object with tension_kPa(t_s, delay_s=...)
+    if "time_s" in data or "tension_kPa_values" in data:
+        return TraceTwitch.from_dict(data)
+    return HillTwitch.from_dict(data)
+
+
+@dataclasses.dataclass
+class ModelParams(Params):
+    """Material, pillar, drag, activation and integrator settings of the spring network.
+
+    Attributes
+    ----------
+    E_kPa : Young's modulus of the tissue (kPa = 1e-3 µN/µm²); spring constant k = E·A/L0.
+    thickness_um : tissue thickness (µm); cross-section A = thickness × tributary width.
+    gamma_uN_s_per_um : global drag per node γ (µN·s/µm); inertia is neglected, v = F/γ.
+    gamma_pillar_uN_s_per_um : drag of the two pillar nodes (µN·s/µm); None = ``gamma``.
+    pillar_k_uN_per_um : stiffness of the left pillar (µN/µm), deflection δ gives F = k·δ.
+    pillar_k_right_uN_per_um : stiffness of the right pillar (µN/µm); None = same as left.
+    twitch : active-tension source: :class:`HillTwitch` (default), :class:`TraceTwitch`, or any
+        object with ``tension_kPa(t_s, delay_s=...)`` (such objects are not serialisable).
+    activation_scale_rows : activation factor per grid row, top row first (e.g. the study's
+        ``[0.8, 0.9]``: 80 % in the top row, 90 % in the second, 100 % below); None = all 1.
+    dashpot_eta_kPa_s : viscosity of the dashpot parallel to the Hill element in the horizontal
+        elements (kPa·s), c = η·A/L0; 0 = off (the study used the global drag instead).
+    integrator : "implicit" (default; BDF2 or backward Euler with Newton iterations, stable for
+        any γ and Δt) or "explicit" (forward Euler as in the study; refused above its stable Δt).
+    implicit_order : 2 = BDF2 (second order, A-stable, default), 1 = backward Euler.
+    dt_s : internal time step (s); None = automatic (implicit: ≤ ``max_dt_s`` and an integer
+        fraction of the output interval; explicit: half the stable limit).
+    max_dt_s : largest automatic implicit step (s).
+    effects : extra physical effects, ``{name: {parameter: value}}`` (see ``EFFECTS``).
+    """
+
+    E_kPa: float = 10.0
+    thickness_um: float = 100.0
+    gamma_uN_s_per_um: float = 0.01
+    gamma_pillar_uN_s_per_um: float | None = None
+    pillar_k_uN_per_um: float = 1.0
+    pillar_k_right_uN_per_um: float | None = None
+    twitch: Any = dataclasses.field(default_factory=HillTwitch)
+    activation_scale_rows: list | None = None
+    dashpot_eta_kPa_s: float = 0.0
+    integrator: str = "implicit"
+    implicit_order: int = 2
+    dt_s: float | None = None
+    max_dt_s: float = 0.005
+    effects: dict = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        self.twitch = twitch_from_dict(self.twitch)
+        if not hasattr(self.twitch, "tension_kPa"):
+            raise InputError("ModelParams.twitch must have a tension_kPa(t_s, delay_s=...) method.")
+        for name in ("E_kPa", "thickness_um", "gamma_uN_s_per_um", "pillar_k_uN_per_um", "max_dt_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float, np.floating, np.integer)) and np.isfinite(v) and v > 0):
+                raise InputError(f"ModelParams.{name} must be a positive number, got {v!r}.")
+        for name in ("gamma_pillar_uN_s_per_um", "pillar_k_right_uN_per_um", "dt_s"):
+            v = getattr(self, name)
+            if v is not None and not (np.isfinite(v) and v > 0):
+                raise InputError(f"ModelParams.{name} must be a positive number or null, got {v!r}.")
+        if not (np.isfinite(self.dashpot_eta_kPa_s) and self.dashpot_eta_kPa_s >= 0):
+            raise InputError("ModelParams.dashpot_eta_kPa_s must be >= 0 (0 = no dashpot).")
+        if self.integrator not in INTEGRATORS:
+            raise InputError(f"ModelParams.integrator must be one of {list(INTEGRATORS)}, got {self.integrator!r}.")
+        if self.implicit_order not in (1, 2):
+            raise InputError("ModelParams.implicit_order must be 1 (backward Euler) or 2 (BDF2).")
+        if self.activation_scale_rows is not None:
+            s = np.asarray(self.activation_scale_rows, float)
+            if s.ndim != 1 or not np.all(np.isfinite(s)) or np.any(s < 0):
+                raise InputError("ModelParams.activation_scale_rows must be a list of factors >= 0, top row first.")
+            self.activation_scale_rows = [float(v) for v in s]
+        if self.effects is None:
+            self.effects = {}
+        from .effects import validate_effects
+
+        self.effects = validate_effects(self.effects)
+
+    # -- derived ------------------------------------------------------------------------------
+    @property
+    def gamma_pillar(self) -> float:
+        return float(self.gamma_uN_s_per_um if self.gamma_pillar_uN_s_per_um is None else self.gamma_pillar_uN_s_per_um)
+
+    @property
+    def pillar_k_right(self) -> float:
+        """Right pillar stiffness before effects (µN/µm)."""
+        return float(self.pillar_k_uN_per_um if self.pillar_k_right_uN_per_um is None else self.pillar_k_right_uN_per_um)
+
+    def with_effect(self, name: str, **values) -> "ModelParams":
+        """Copy with effect ``name`` added (or its parameters updated)."""
+        eff = {k: dict(v) for k, v in self.effects.items()}
+        eff.setdefault(name, {}).update(values)
+        return self.replace(effects=eff)
+
+    def without_effect(self, name: str) -> "ModelParams":
+        eff = {k: dict(v) for k, v in self.effects.items() if k != name}
+        return self.replace(effects=eff)
+
+    def to_dict(self) -> dict:
+        d = super().to_dict()
+        if not isinstance(d.get("twitch"), dict):
+            d["twitch"] = {"unserialisable": type(self.twitch).__name__}
+        return d
+
+    @classmethod
+    def from_dict(cls, data) -> "ModelParams":
+        if isinstance(data, dict) and isinstance(data.get("twitch"), dict) and "unserialisable" in data["twitch"]:
+            raise InputError(
+                f"ModelParams: the twitch source {data['twitch']['unserialisable']} was not saved; "
+                "use a HillTwitch or a TraceTwitch (CSV) to make the parameters reproducible."
+            )
+        return super().from_dict(data)

@@ -1,0 +1,140 @@
+"""Simulation output (:class:`SimResult`) and its conversion to tracks / force traces."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..errors import InputError
+from ..rundir import ForceTrace
+from ..tracks import Tracks
+
+
+@dataclasses.dataclass
+class SimResult:
+    """Simulated motion of the network on the requested time base.
+
+    Attributes
+    ----------
+    time_s : (T,) output times (s).
+    positions_um : (T, N, 2) tissue-node positions (y, x) µm as they appear in the image
+        (mechanical motion + ``rigid_drift``).
+    pillar_displacement_um : (T, 2, 2) pillar-top displacement from rest, ``[:, 0]`` left,
+        ``[:, 1]`` right, (dy, dx) µm, as seen in the image (incl. drift).
+    deflection_left_um, deflection_right_um : (T,) pillar deflection along the axis as a pillar
+        tracker would measure it in the image, inward positive (left: +axis, right: −axis). Equal
+        to the mechanical deflection unless ``rigid_drift`` is on (then the drift's axial
+        component is included, +drift·axis on the left, −drift·axis on the right).
+    force_left_uN, force_right_uN : (T,) k·deflection (µN), i.e. what the measurement pipeline
+        reports; ``force_uN`` their mean. The true mechanical forces are
+        ``mechanical_force_left_uN`` / ``mechanical_force_right_uN`` (identical without drift).
+    element_active_force_uN : (T, E) active Hill tension per element (µN).
+    element_passive_force_uN : (T, E) elastic tension per element (µN, incl. strain stiffening).
+    element_viscous_force_uN : (T, E) dashpot tension per element (µN; zeros without dashpots).
+    drift_um : (T, 2) rigid drift (y, x) µm added to all observed positions.
+    stiffness_left_uN_per_um, stiffness_right_uN_per_um : pillar stiffnesses used (µN/µm).
+    network, params : what was simulated.
+    info : integrator statistics (steps, Newton iterations, factorisations, dt).
+    """
+
+    time_s: np.ndarray
+    positions_um: np.ndarray
+    pillar_displacement_um: np.ndarray
+    deflection_left_um: np.ndarray
+    deflection_right_um: np.ndarray
+    force_left_uN: np.ndarray
+    force_right_uN: np.ndarray
+    element_active_force_uN: np.ndarray
+    element_passive_force_uN: np.ndarray
+    element_viscous_force_uN: np.ndarray
+    drift_um: np.ndarray
+    stiffness_left_uN_per_um: float
+    stiffness_right_uN_per_um: float
+    network: object
+    params: object
+    info: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def force_uN(self) -> np.ndarray:
+        """Tissue force: mean of the two pillar forces (µN)."""
+        return 0.5 * (self.force_left_uN + self.force_right_uN)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.time_s.size)
+
+    @property
+    def displacement_um(self) -> np.ndarray:
+        """(T, N, 2) observed node displacement from rest (µm)."""
+        return self.positions_um - self.network.positions_um[None]
+
+    @property
+    def mechanical_displacement_um(self) -> np.ndarray:
+        """(T, N, 2) node displacement from rest without the rigid drift (µm)."""
+        return self.displacement_um - self.drift_um[:, None, :]
+
+    def split(self, vec_yx) -> tuple[np.ndarray, np.ndarray]:
+        """Components of (…, 2) vectors along the tissue axis and perpendicular to it."""
+        return vec_yx @ self.network.axis_yx, vec_yx @ self.network.perp_yx
+
+    @property
+    def mechanical_deflection_left_um(self) -> np.ndarray:
+        """(T,) left pillar deflection without the rigid drift (µm, inward positive)."""
+        return self.deflection_left_um - self.drift_um @ self.network.axis_yx
+
+    @property
+    def mechanical_deflection_right_um(self) -> np.ndarray:
+        """(T,) right pillar deflection without the rigid drift (µm, inward positive)."""
+        return self.deflection_right_um + self.drift_um @ self.network.axis_yx
+
+    @property
+    def mechanical_force_left_uN(self) -> np.ndarray:
+        """(T,) true force on the left pillar (µN)."""
+        return self.stiffness_left_uN_per_um * self.mechanical_deflection_left_um
+
+    @property
+    def mechanical_force_right_uN(self) -> np.ndarray:
+        """(T,) true force on the right pillar (µN)."""
+        return self.stiffness_right_uN_per_um * self.mechanical_deflection_right_um
+
+    @property
+    def mechanical_pillar_displacement_um(self) -> np.ndarray:
+        """(T, 2, 2) pillar-top displacement without the drift (µm)."""
+        return self.pillar_displacement_um - self.drift_um[:, None, :]
+
+    def to_tracks(self, pixel_size_um: float, fps: float | None = None) -> Tracks:
+        """Node trajectories as :class:`Tracks` (µm → px with ``pixel_size_um``; frame 0 = rest).
+
+        ``fps`` defaults to the output time base (which must then be uniform).
+        """
+        if not (pixel_size_um and pixel_size_um > 0):
+            raise InputError("SimResult.to_tracks: pixel_size_um must be > 0 (µm per px).")
+        if fps is None:
+            dt = np.diff(self.time_s)
+            if dt.size == 0 or not np.allclose(dt, dt[0], rtol=1e-6):
+                raise InputError("SimResult.to_tracks: pass fps (the output times are not uniformly spaced).")
+            fps = 1.0 / float(dt[0])
+        net = self.network
+        return Tracks(
+            positions_px=self.positions_um / float(pixel_size_um), track_id=net.node_id, row=net.row, col=net.col,
+            fps=float(fps), pixel_size_um=float(pixel_size_um), axis_yx=net.axis_yx, reference_frame=0,
+        )
+
+    def to_force(self) -> ForceTrace:
+        """Pillar deflections (µm, inward positive) and forces (µN) as a :class:`ForceTrace`."""
+        return ForceTrace(
+            time_s=self.time_s, deflection_left_um=self.deflection_left_um,
+            deflection_right_um=self.deflection_right_um,
+            stiffness_left_uN_per_um=self.stiffness_left_uN_per_um,
+            stiffness_right_uN_per_um=self.stiffness_right_uN_per_um,
+            force_left_uN=self.force_left_uN, force_right_uN=self.force_right_uN,
+        )
+
+    def pillars_px(self, pixel_size_um: float) -> dict:
+        """Pillar tops at rest as ``{"left": [[y, x]], "right": [[y, x]]}`` px (summary.json format)."""
+        net = self.network
+        return {
+            "left": [(net.pillar_left_um / pixel_size_um).tolist()],
+            "right": [(net.pillar_right_um / pixel_size_um).tolist()],
+        }
