@@ -112,10 +112,10 @@ class TVL1Params(Params):
     epsilon: float = 0.01
     max_iterations: int = 300
     median_filtering: bool = True
-    presmooth_sigma: float = 0.8
+    presmooth_sigma: float = 0.0
     normalization: str = "minmax"
-    warm_n_scales: int = 2
-    warm_n_warps: int = 3
+    warm_n_scales: int = 3
+    warm_n_warps: int = 5
 
     def __post_init__(self):
         self.validate()

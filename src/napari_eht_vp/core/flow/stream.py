@@ -75,8 +75,9 @@ def iter_flows(frames, params: FlowParams | None = None, bbox=None, reference: i
         Called after each flow; an exception raised there cancels the iteration.
     info : dict, optional, keyword only
         Filled with ``reference_frame``, ``value_range``, ``bbox``, ``mode``, ``method``,
-        ``iterations`` ({t: TV-L1 inner iterations}) and ``reference_info`` (when chosen
-        automatically).
+        ``iterations`` ({t: TV-L1 inner iterations}), ``residuals`` ({t: TV-L1 data residual,
+        0–255 units}), ``cold_restarts`` (frames whose warm start was redone cold because
+        its residual jumped) and ``reference_info`` (when chosen automatically).
 
     Yields
     ------
@@ -116,6 +117,32 @@ def _value_range(img, params: FlowParams):
     return robust_range(img)
 
 
+#: a warm-started TV-L1 solve whose data residual exceeds FALLBACK_FACTOR × the previous
+#: frame's residual + FALLBACK_OFFSET (0–255 units) is redone from a cold start
+FALLBACK_FACTOR = 1.5
+FALLBACK_OFFSET = 1.0
+
+
+def _solve(I0, I1, p, init, vr, prev_res, t, record):
+    """One pair; TV-L1 warm starts that lock onto a wrong minimum are redone cold."""
+    st = {}
+    flow = compute_flow(I0, I1, p, init=init, value_range=vr, info=st)
+    res = st.get("residual")
+    its = st.get("iterations")
+    if init is not None and res is not None and prev_res is not None \
+            and res > FALLBACK_FACTOR * prev_res + FALLBACK_OFFSET:
+        cold = {}
+        flow_c = compute_flow(I0, I1, p, init=None, value_range=vr, info=cold)
+        record.setdefault("cold_restarts", []).append(int(t))
+        its = (its or 0) + cold.get("iterations", 0)
+        if cold["residual"] < res:
+            flow, res = flow_c, cold["residual"]
+    if its is not None:
+        record["iterations"][t] = int(its)
+        record.setdefault("residuals", {})[t] = float(res)
+    return flow, res
+
+
 def _iter_reference(frames, T, box, ref, p, progress, record):
     record["reference_frame"] = ref
     I0 = _read(frames, ref, box)
@@ -129,11 +156,9 @@ def _iter_reference(frames, T, box, ref, p, progress, record):
     yield ref, flow0
     for side in (range(ref + 1, T), range(ref - 1, -1, -1)):
         prev = None
+        prev_res = None
         for t in side:
-            st = {}
-            flow = compute_flow(I0, _read(frames, t, box), p, init=prev, value_range=vr, info=st)
-            if "iterations" in st:
-                record["iterations"][t] = st["iterations"]
+            flow, prev_res = _solve(I0, _read(frames, t, box), p, prev, vr, prev_res, t, record)
             done += 1
             if progress is not None:
                 progress(done, T)
@@ -146,12 +171,10 @@ def _iter_frame_to_frame(frames, T, box, p, progress, record):
     vr = _value_range(prev_img, p)
     record["value_range"] = vr
     prev = None
+    prev_res = None
     for t in range(1, T):
         img = _read(frames, t, box)
-        st = {}
-        flow = compute_flow(prev_img, img, p, init=prev, value_range=vr, info=st)
-        if "iterations" in st:
-            record["iterations"][t] = st["iterations"]
+        flow, prev_res = _solve(prev_img, img, p, prev, vr, prev_res, t, record)
         if progress is not None:
             progress(t, T - 1)
         yield t, flow

@@ -292,8 +292,11 @@ def tvl1_flow(I0, I1, params: TVL1Params | None = None, init=None, value_range=N
         Intensities mapped to 0 and 255 (``normalization="minmax"``); default the joint
         min/max of the two images.
     info : dict, optional
-        Filled with ``iterations`` (total inner iterations), ``iterations_per_warp`` (list),
-        ``scales`` (number of levels solved) and ``warps``.
+        Filled with ``iterations`` (total inner iterations), ``iterations_per_warp`` (list,
+        coarse to fine), ``work`` (inner iterations in full-resolution equivalents: each
+        weighted by its level's pixel count), ``scales`` (levels solved), ``warps``,
+        ``residual`` (mean |I1(x+u) − I0| of the result in 0–255 units, inside pixels) and
+        ``n_outside`` (pixels whose target lies outside I1).
     """
     p = TVL1Params() if params is None else params
     p.validate()
@@ -347,6 +350,15 @@ def tvl1_flow(I0, I1, params: TVL1Params | None = None, init=None, value_range=N
             if p.median_filtering and not last:
                 flow = cv2.medianBlur(flow, 5)
     if info is not None:
+        # data residual of the result: mean |I1(x + u) − I0| (0–255 units) over the pixels that
+        # stay inside the image — a cheap check that a warm start did not lock onto a wrong minimum
+        n_out = warp_bicubic3(J1, gy, gx, flow, w_img, w_gy, w_gx)
+        inside = (w_gy != 0) | (w_gx != 0)
+        res = np.abs(w_img - J0)
+        residual = float(res[inside].mean()) if inside.any() else float(res.mean())
+        full = shapes[0][0] * shapes[0][1]
         info.update(iterations=int(sum(its)), iterations_per_warp=its, scales=len(shapes), warps=n_warps,
-                    warm_start=init is not None)
+                    warm_start=init is not None, residual=residual, n_outside=int(n_out),
+                    work=float(sum(n * shapes[len(shapes) - 1 - k // n_warps][0]
+                                   * shapes[len(shapes) - 1 - k // n_warps][1] for k, n in enumerate(its)) / full))
     return flow
