@@ -720,8 +720,7 @@ def _read_cv2(path: Path) -> Video:
         if not ok or first is None:
             raise VideoReadError(path, "the video contains no decodable frames.",
                                  "Check the file (it may be empty or truncated) or convert it to a TIFF stack.")
-        is_color = first.ndim == 3 and not (np.array_equal(first[..., 0], first[..., 1])
-                                            and np.array_equal(first[..., 1], first[..., 2]))
+        is_color = _looks_colored(first)
         est_bytes = max(n_hint, 1) * first.shape[0] * first.shape[1] * first.dtype.itemsize
         if est_bytes <= VIDEO_IN_MEMORY_BYTES or n_hint <= 0:
             frames = [_cv_gray(first)]
@@ -748,6 +747,21 @@ def _read_cv2(path: Path) -> Video:
     else:
         fps = None
     return Video(data=data, fps=fps, pixel_size_um=None, path=str(path), metadata=md)
+
+
+def _looks_colored(frame: np.ndarray) -> bool:
+    """True if a decoded BGR frame has real colour, not just codec chroma noise.
+
+    Lossy codecs (MJPG, H.264 with chroma subsampling) decode gray content with small
+    channel differences; colour means the 99th percentile of the channel spread exceeds 3 %
+    of the full scale.
+    """
+    if frame.ndim != 3 or frame.shape[2] < 3:
+        return False
+    f = frame[..., :3].astype(np.float32)
+    spread = f.max(axis=2) - f.min(axis=2)
+    full = float(np.iinfo(frame.dtype).max) if np.issubdtype(frame.dtype, np.integer) else 1.0
+    return float(np.percentile(spread, 99)) > 0.03 * full
 
 
 def _fourcc(value) -> str:
