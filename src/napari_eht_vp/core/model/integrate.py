@@ -28,14 +28,18 @@ absolute times, so ``t_s`` should start before the first activation for a rest r
 
 from __future__ import annotations
 
+import functools
 import warnings
 
 import numpy as np
 import scipy.linalg
 import scipy.sparse.linalg as spla
+from scipy.optimize import minimize_scalar
 
 from ..errors import EHTError, InputError
 from .effects import make_setup
+from ._kernels import HAVE_NUMBA, band_ordering, explicit_run, implicit_run
+from ..twitch import HillTwitch, _hill_shape
 from .forces import Mechanics
 from .network import Network
 from .params import ModelParams
@@ -79,10 +83,39 @@ def _time_grid(t: np.ndarray, dt: float):
     return steps, out_index
 
 
+@functools.lru_cache(maxsize=256)
+def _hill_peak(a: float, n: float, b: float, m: float) -> float:
+    """Exact maximum of the Hill-rise × Hill-decay shape (smooth in its parameters)."""
+    lo, hi = 1e-3 * min(a, b), 20.0 * max(a, b)
+    s = np.geomspace(lo, hi, 400)
+    f = _hill_shape(s, a, n, b, m)
+    k = int(np.argmax(f))
+    x0, x1 = np.log(s[max(k - 1, 0)]), np.log(s[min(k + 1, s.size - 1)])
+    res = minimize_scalar(lambda q: -_hill_shape(np.exp(q), a, n, b, m), bounds=(x0, x1), method="bounded",
+                          options={"xatol": 1e-12})
+    return float(max(-res.fun, f[k]))
+
+
+def _hill_tension_at(tw: HillTwitch, shifted_t: np.ndarray, t_end: float) -> np.ndarray:
+    """HillTwitch.tension_kPa at delay-shifted times (same formula, exact and cached peak);
+    beats are those up to ``t_end`` (the latest unshifted time)."""
+    norm = _hill_peak(float(tw.rise_s), float(tw.rise_hill), float(tw.decay_s), float(tw.decay_hill))
+    out = np.zeros(shifted_t.shape)
+    for t0 in tw.activation_times(t_end):
+        out += _hill_shape(shifted_t - t0, tw.rise_s, tw.rise_hill, tw.decay_s, tw.decay_hill)
+    return tw.peak_kPa * out / norm
+
+
 def _tension_kPa(twitch, t: np.ndarray, delay_s: np.ndarray) -> np.ndarray:
     """Active tension (kPa) at times t (S,) for elements with delays (E,): shape (S, E)."""
     if delay_s.size == 0:
         return np.zeros((t.size, 0))
+    if type(twitch) is HillTwitch:
+        # activation instants are taken up to max(t) as in HillTwitch.tension_kPa
+        tt = np.asarray(t, float)
+        norm_t = tt[:, None] - delay_s[None, :] if np.any(delay_s != delay_s[0]) else (tt - delay_s[0])[:, None]
+        base = _hill_tension_at(twitch, norm_t, float(np.max(tt)) if tt.size else 0.0)
+        return np.broadcast_to(base, (tt.size, delay_s.size)).copy()
     if np.all(delay_s == delay_s[0]):
         tv = np.asarray(twitch.tension_kPa(t, delay_s=float(delay_s[0])), float).reshape(t.size)
         return np.repeat(tv[:, None], delay_s.size, axis=1)
@@ -215,7 +248,7 @@ class _Implicit:
         return self.advance(Um, Ub, tm, t1, hl, act1, depth + 1)
 
 
-def simulate(network: Network, params=None, t_s=None) -> SimResult:
+def simulate(network: Network, params=None, t_s=None, *, backend: str = "auto") -> SimResult:
     """Simulate the network on the output time base ``t_s`` (s).
 
     Parameters
@@ -223,11 +256,18 @@ def simulate(network: Network, params=None, t_s=None) -> SimResult:
     network : :class:`Network` (rest geometry; the state at ``t_s[0]``).
     params : :class:`ModelParams` or its ``to_dict()`` (effects included).
     t_s : (T,) strictly increasing output times (s), e.g. ``np.arange(n_frames) / fps``.
+    backend : "auto" (compiled numba kernels when available), "numba" or "scipy" (pure
+        numpy/scipy reference implementation; same equations and tolerances).
 
     Returns
     -------
     :class:`SimResult` sampled exactly at ``t_s``.
     """
+    if backend not in ("auto", "numba", "scipy"):
+        raise InputError(f"simulate: backend must be 'auto', 'numba' or 'scipy', got {backend!r}.")
+    use_numba = backend != "scipy" and HAVE_NUMBA
+    if backend == "numba" and not HAVE_NUMBA:
+        raise InputError("simulate: backend='numba' needs the numba package (pip install numba).")
     if not isinstance(network, Network):
         raise InputError(f"simulate: expected a Network, got {type(network).__name__}.")
     params = _as_params(params)
@@ -275,7 +315,26 @@ def simulate(network: Network, params=None, t_s=None) -> SimResult:
     slot = np.cumsum(is_out) - 1
 
     U = np.zeros((M, 2))
-    if params.integrator == "explicit":
+    if use_numba:
+        ax, pp = network.local_coordinates(network.all_positions_um)
+        ax[network.n_nodes] = -np.inf  # left pillar first, right pillar last
+        ax[network.n_nodes + 1] = np.inf
+        key = np.empty(M)
+        key[np.lexsort((pp, ax))] = np.arange(M)  # column by column, top to bottom
+        dof0, bw = band_ordering(M, mech.i, mech.j, key)
+        kargs = (np.ascontiguousarray(steps), np.ascontiguousarray(act), mech.active_idx.astype(np.int64),
+                 np.ascontiguousarray(mech.d0), mech.i.astype(np.int64), mech.j.astype(np.int64),
+                 mech.L0.astype(float), mech.EA.astype(float), float(mech.beta), mech.c.astype(float),
+                 mech.gamma.astype(float), mech.k_pillar.astype(float), int(mech.N))
+        info["backend"] = "numba"
+    else:
+        info["backend"] = "scipy"
+    if params.integrator == "explicit" and use_numba:
+        fail = explicit_run(*kargs, dof0, bw, is_out, slot, U_out, V_out)
+        if fail >= 0:
+            raise SimulationError(f"simulate: the damping matrix is not positive definite at step {fail}.")
+        info.update(n_steps=int(steps.size - 1))
+    elif params.integrator == "explicit":
         D_lu = None
         for s in range(steps.size):
             d, L, u = mech.geometry(U)
@@ -295,7 +354,23 @@ def simulate(network: Network, params=None, t_s=None) -> SimResult:
     else:
         stepper = _Implicit(mech, params.twitch, params.implicit_order)
         U_prev, h_prev = None, None
-        for s in range(steps.size - 1):
+        start = 0
+        if use_numba:
+            sU, sUp, sh = np.zeros((M, 2)), np.zeros((M, 2)), np.zeros(1)
+            stats = np.zeros(2, np.int64)
+            fail = implicit_run(*kargs, int(params.implicit_order), dof0, bw, is_out, slot, U_out, V_out,
+                                sU, sUp, sh, stats, _XTOL_UM, _MAX_ITER)
+            stepper.n_iter += int(stats[0])
+            stepper.n_fact += int(stats[1])
+            if fail < 0:
+                start = steps.size - 1
+            else:  # hand the rest to the scipy stepper (step halving)
+                start = int(fail)
+                U = sU
+                if sh[0] > 0:
+                    U_prev, h_prev = sUp, float(sh[0])
+                info["fallback_at_step"] = start
+        for s in range(start, steps.size - 1):
             U_new, V_new, U_before, h_last = stepper.advance(U, U_prev, steps[s], steps[s + 1], h_prev, act[s + 1])
             U_prev, U, h_prev = U_before, U_new, h_last
             if is_out[s + 1]:
