@@ -1,0 +1,107 @@
+"""``eht-vp fit RUN_DIR --out DIR`` (base model) and ``eht-vp loop RUN_DIR --out DIR`` (closed loop).
+
+RUN_DIR is the output folder of ``eht-vp track`` or ``eht-vp simulate``. Both commands write
+``report.json``, ``report.md`` and PNG figures into ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("run_dir", metavar="RUN_DIR", help="run folder written by 'eht-vp track' or 'eht-vp simulate'")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder for report.json, report.md and figures")
+    p.add_argument("--max-rows", type=int, default=5, help="subsample the VP grid to at most this many rows (default 5)")
+    p.add_argument("--max-cols", type=int, default=15, help="subsample the VP grid to at most this many columns (default 15)")
+    p.add_argument("--heldout", default="auto",
+                   help="'auto' (last beat, or last 25%% of frames with < 2 beats), 'none', or a fraction of frames")
+    p.add_argument("--no-figures", action="store_true", help="write report.json/report.md only")
+    p.add_argument("--quiet", action="store_true", help="no progress messages")
+
+
+def register(subparsers) -> None:
+    pf = subparsers.add_parser(
+        "fit", help="fit the base mechanical model to a run folder",
+        description="Fit the base model (homogeneous E, global drag, synchronous Hill twitch, linear springs, "
+                    "known pillar stiffness) to the VP tracks and pillar force of RUN_DIR.",
+    )
+    _common(pf)
+    pf.set_defaults(func=_run_fit)
+    pl = subparsers.add_parser(
+        "loop", help="closed loop: fit, diagnose missing effects, refit, report",
+        description="Fit the base model, score every candidate effect on the residual, add the best one when it "
+                    "significantly improves held-out error and BIC, and repeat until nothing significant remains.",
+    )
+    _common(pl)
+    pl.add_argument("--effects", default=None,
+                    help="comma-separated candidate effects (default: all effects of the library)")
+    pl.add_argument("--max-effects", type=int, default=3, help="stop after adding this many effects (default 3)")
+    pl.add_argument("--bic-threshold", type=float, default=10.0, help="ΔBIC needed to accept an effect (default 10)")
+    pl.add_argument("--min-heldout-gain", type=float, default=0.05,
+                    help="relative held-out RMS reduction needed to accept an effect (default 0.05)")
+    pl.set_defaults(func=_run_loop)
+
+
+def _options(args):
+    from ..core.fit import FitOptions
+
+    held = args.heldout
+    if held not in ("auto", "none"):
+        try:
+            held = float(held)
+        except ValueError:
+            from ..core.errors import InputError
+
+            raise InputError(f"--heldout must be 'auto', 'none' or a fraction in (0, 0.9), got {args.heldout!r}.")
+    return FitOptions(max_rows=args.max_rows, max_cols=args.max_cols, heldout=held)
+
+
+def _say(args):
+    if args.quiet:
+        return None
+    return lambda msg: print(f"eht-vp {args.command}: {msg}", file=sys.stderr)
+
+
+def _run_fit(args) -> int:
+    from ..core.fit import fit_base
+    from ..core.fit.report import write_report
+    from ..core.rundir import read_run
+
+    run = read_run(args.run_dir)
+    say = _say(args)
+    if say:
+        say("fitting the base model")
+    fit = fit_base(run, _options(args))
+    path = write_report(fit, args.out, figures=not args.no_figures)
+    print(f"base fit: RMS {fit.rms_train_um:.4g} µm (fitted frames), {fit.rms_heldout_um:.4g} µm (held out)")
+    for n in fit.notes:
+        print(f"  {n}")
+    print(f"report: {path}")
+    return 0
+
+
+def _run_loop(args) -> int:
+    from ..core.errors import InputError
+    from ..core.fit import DiagnoseOptions, run_loop
+    from ..core.fit.library import FIT_EFFECTS
+    from ..core.fit.report import write_report
+    from ..core.rundir import read_run
+
+    cands = None
+    if args.effects:
+        cands = [e.strip() for e in args.effects.split(",") if e.strip()]
+        bad = [e for e in cands if e not in FIT_EFFECTS]
+        if bad:
+            raise InputError(f"--effects: unknown effect(s) {bad}; known: {sorted(FIT_EFFECTS)}.")
+    run = read_run(args.run_dir)
+    dopt = DiagnoseOptions(max_effects=args.max_effects, bic_threshold=args.bic_threshold,
+                           min_heldout_gain=args.min_heldout_gain)
+    rep = run_loop(run, _options(args), dopt, candidates=cands, progress=_say(args))
+    path = write_report(rep, args.out, figures=not args.no_figures)
+    print(f"verdict: {rep.verdict}")
+    print(f"RMS {rep.rms_before_um:.4g} → {rep.rms_after_um:.4g} µm (fitted frames), "
+          f"{rep.heldout_rms_before_um:.4g} → {rep.heldout_rms_after_um:.4g} µm (held out)")
+    print(f"report: {path}")
+    return 0

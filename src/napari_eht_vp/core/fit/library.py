@@ -1,0 +1,339 @@
+"""Effect library for fitting: which parameters of each model effect are fitted, how, and what they mean.
+
+The *mechanics* of every effect (how it changes the simulation) live in
+:mod:`napari_eht_vp.core.model` (``EFFECTS``: name → ``EffectSpec`` with ``ParamSpec``
+null value, bounds, unit and doc). This module adds what the closed loop needs on top:
+
+* the fit transform of each parameter (``"lin"`` or ``"log"``; ratios such as the pillar
+  stiffness ratio are fitted as log-ratios so that 0.5 and 2 are equally far from 1),
+* the fit bounds (the model's bounds intersected with a plausible physiological range),
+* the finite-difference step used for the effect's *signature* (a small, physically
+  meaningful perturbation from the null value, possibly scaled by the fitted base model),
+* whether the parameter is one-sided at its null value (``beta >= 0``, ``eta >= 0``), in
+  which case the signature is a one-sided derivative and only a positive coefficient counts,
+* the wording used in the report (physical meaning and how to read the fitted value).
+
+Adding an effect = adding one :class:`FitEffect` to :data:`FIT_EFFECTS` (or calling
+:func:`register_effect`) for an effect that ``core.model.EFFECTS`` simulates.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable
+
+from ..errors import InputError
+
+#: context keys that step functions may use (filled by the problem from the base fit):
+#: ``peak_strain`` (–), ``E_kPa``, ``rise_s`` (s), ``peak_disp_um`` (µm), ``duration_s`` (s),
+#: ``length_um`` (µm, pillar-to-pillar)
+StepFn = Callable[[dict], float]
+
+
+@dataclasses.dataclass(frozen=True)
+class FitParam:
+    """How one effect parameter is fitted.
+
+    ``null``/``lower``/``upper``/``unit``/``doc`` default to the model's ``ParamSpec``; the
+    values given here (if any) are *fit* bounds, intersected with the model's bounds.
+    ``step`` is the finite-difference step in the *transformed* space (a float, or a
+    function of the fit context returning one). ``transform="log"`` fits ln(value); the
+    null value must then be > 0.
+    """
+
+    name: str
+    transform: str = "lin"
+    step: float | StepFn = 0.05
+    lower: float | None = None
+    upper: float | None = None
+    null: float | None = None
+    unit: str = ""
+    doc: str = ""
+
+    def step_for(self, context: dict) -> float:
+        s = self.step(context) if callable(self.step) else self.step
+        if not (math.isfinite(s) and s > 0):
+            raise InputError(f"effect parameter {self.name}: finite-difference step must be > 0 (got {s}).")
+        return float(s)
+
+
+@dataclasses.dataclass(frozen=True)
+class FitEffect:
+    """A model extension as the loop sees it.
+
+    ``meaning`` is one sentence for the report; ``interpret(values) -> str`` turns fitted
+    values into words (units included).
+    """
+
+    name: str
+    meaning: str
+    params: tuple[FitParam, ...]
+    interpret: Callable[[dict], str] | None = None
+
+    @property
+    def param_names(self) -> list[str]:
+        return [p.name for p in self.params]
+
+    def keys(self) -> list[str]:
+        """Flat parameter keys ``"effect.param"`` used in fit value dicts."""
+        return [f"{self.name}.{p.name}" for p in self.params]
+
+    def describe(self, values: dict) -> str:
+        if self.interpret is None:
+            return ", ".join(f"{k} = {v:.4g}" for k, v in values.items())
+        try:
+            return self.interpret(values)
+        except Exception:  # wording must never break a report
+            return ", ".join(f"{k} = {v:.4g}" for k, v in values.items())
+
+
+# ----------------------------------------------------------------------------------------------
+# wording helpers
+
+
+def _regional(v):
+    g = v.get("transverse_gradient", 0.0)
+    a = v.get("axial_gradient", 0.0)
+    parts = []
+    if abs(g) > 1e-6:
+        parts.append(
+            f"contractility {1 - abs(g):.2f}× → {1 + abs(g):.2f}× of the mean across the width "
+            f"({'bottom' if g > 0 else 'top'} row strongest; transverse gradient g = {g:+.3f})"
+        )
+    if abs(a) > 1e-6:
+        parts.append(
+            f"contractility {1 - abs(a):.2f}× → {1 + abs(a):.2f}× along the axis "
+            f"({'right' if a > 0 else 'left'} end strongest; axial gradient = {a:+.3f})"
+        )
+    return "; ".join(parts) or "uniform contractility"
+
+
+def _delay(v):
+    s = v.get("slowness_ms_per_mm", 0.0)
+    if abs(s) < 1e-9:
+        return "synchronous activation"
+    vel = 100.0 / abs(s)  # 10 ms/mm <=> 10 cm/s
+    src = "left" if s > 0 else "right"
+    return (
+        f"activation wave from the {src} pillar, slowness {abs(s):.3g} ms/mm "
+        f"(conduction velocity ≈ {vel:.3g} cm/s)"
+    )
+
+
+def _stiff(v):
+    b = v.get("beta", 0.0)
+    return f"passive strain stiffening β = {b:.3g} (stiffness × {math.exp(b * 0.1):.2f} at 10 % strain)"
+
+
+def _visc(v):
+    return f"element viscosity η = {v.get('eta_kPa_s', 0.0):.3g} kPa·s (Kelvin–Voigt dashpot in parallel with each spring)"
+
+
+def _asym(v):
+    r = v.get("stiffness_ratio_right_left", 1.0)
+    return f"right pillar {r:.3g}× as stiff as the left one (k_R/k_L = {r:.3g})"
+
+
+def _drift(v):
+    vy, vx = v.get("drift_y_um_s", 0.0), v.get("drift_x_um_s", 0.0)
+    return f"rigid drift of the field of view (dy/dt, dx/dt) = ({vy:+.3g}, {vx:+.3g}) µm/s (not mechanical: stage or camera motion)"
+
+
+def _aniso(v):
+    r = v.get("transverse_ratio", 1.0)
+    return f"transverse/diagonal elements {r:.3g}× as stiff as axial ones (anisotropy ratio {r:.3g})"
+
+
+def _strain_step(c):
+    # a perturbation changing the passive force by ~10 % at the peak strain
+    return 0.2 / max(float(c.get("peak_strain", 0.05)), 0.005)
+
+
+def _eta_step(c):
+    # Kelvin–Voigt time constant η/E ≈ 10 % of the twitch rise time
+    return max(0.1 * float(c.get("rise_s", 0.06)) * float(c.get("E_kPa", 10.0)), 1e-6)
+
+
+def _drift_step(c):
+    # drift moving the tissue by ~5 % of its peak displacement over the recording
+    return max(0.05 * float(c.get("peak_disp_um", 1.0)) / max(float(c.get("duration_s", 1.0)), 1e-3), 1e-4)
+
+
+def _delay_step(c):
+    # a lag of ~3 % of the rise time across the tissue length
+    length_mm = max(float(c.get("length_um", 1000.0)) / 1000.0, 1e-3)
+    return max(0.03 * 1000.0 * float(c.get("rise_s", 0.06)) / length_mm, 1e-3)
+
+
+FIT_EFFECTS: dict[str, FitEffect] = {}
+
+
+def register_effect(effect: FitEffect, replace: bool = False) -> FitEffect:
+    """Add an effect to the fitting library (``replace=True`` to overwrite an entry)."""
+    if effect.name in FIT_EFFECTS and not replace:
+        raise InputError(f"effect {effect.name!r} is already in the fitting library; pass replace=True.")
+    for p in effect.params:
+        if p.transform not in ("lin", "log"):
+            raise InputError(f"effect {effect.name}.{p.name}: transform must be 'lin' or 'log'.")
+    FIT_EFFECTS[effect.name] = effect
+    return effect
+
+
+for _e in (
+    FitEffect(
+        "regional_contractility",
+        "Active tension differs between regions of the tissue (a linear gradient across the width "
+        "and/or along the axis) instead of being uniform.",
+        (
+            FitParam("transverse_gradient", "lin", 0.05, -0.95, 0.95),
+            FitParam("axial_gradient", "lin", 0.05, -0.95, 0.95),
+        ),
+        _regional,
+    ),
+    FitEffect(
+        "activation_delay",
+        "Activation is not synchronous: it propagates along the tissue axis as a wave, so "
+        "regions contract with a phase lag.",
+        (FitParam("slowness_ms_per_mm", "lin", _delay_step, -300.0, 300.0),),
+        _delay,
+    ),
+    FitEffect(
+        "strain_stiffening",
+        "Passive elements stiffen with strain (exponential law) instead of being linear springs.",
+        (FitParam("beta", "lin", _strain_step, 0.0, 500.0),),
+        _stiff,
+    ),
+    FitEffect(
+        "element_viscosity",
+        "Tissue elements are viscoelastic (Kelvin–Voigt dashpot in each element), adding "
+        "rate-dependent internal resistance beyond the node drag.",
+        (FitParam("eta_kPa_s", "lin", _eta_step, 0.0, 1e4),),
+        _visc,
+    ),
+    FitEffect(
+        "pillar_asymmetry",
+        "The two pillars have different stiffness (e.g. different height, diameter or attachment "
+        "point), so they deflect by different amounts under the same tissue force.",
+        (FitParam("stiffness_ratio_right_left", "log", 0.05, 0.1, 10.0),),
+        _asym,
+    ),
+    FitEffect(
+        "rigid_drift",
+        "The whole field of view moves (stage or camera drift, or the whole device shifting): a "
+        "uniform translation of tissue and pillars, not a mechanical effect.",
+        (
+            FitParam("drift_y_um_s", "lin", _drift_step, -1e3, 1e3),
+            FitParam("drift_x_um_s", "lin", _drift_step, -1e3, 1e3),
+        ),
+        _drift,
+    ),
+    FitEffect(
+        "anisotropy",
+        "The tissue is anisotropic: elements across the width (vertical and diagonal) are "
+        "stiffer or softer than those along the axis.",
+        (FitParam("transverse_ratio", "log", 0.1, 0.02, 50.0),),
+        _aniso,
+    ),
+):
+    register_effect(_e)
+
+
+# ----------------------------------------------------------------------------------------------
+# merging with the model's EFFECTS
+
+
+@dataclasses.dataclass(frozen=True)
+class ResolvedParam:
+    """An effect parameter with everything filled in (physical units)."""
+
+    effect: str
+    name: str
+    null: float
+    lower: float
+    upper: float
+    transform: str
+    step: float
+    unit: str
+    doc: str
+
+    @property
+    def key(self) -> str:
+        return f"{self.effect}.{self.name}"
+
+    @property
+    def one_sided(self) -> bool:
+        """True when the null value sits on a bound (the effect can only act one way)."""
+        return self.null <= self.lower or self.null >= self.upper
+
+    @property
+    def direction(self) -> float:
+        """+1 when the parameter can only grow from its null value, −1 when only shrink, 0 both."""
+        if self.null <= self.lower:
+            return 1.0
+        if self.null >= self.upper:
+            return -1.0
+        return 0.0
+
+
+def model_effect_specs() -> dict:
+    """``core.model.EFFECTS`` (name → EffectSpec), or {} when the model package is absent."""
+    try:
+        from ..model import EFFECTS  # noqa: PLC0415
+    except ImportError:
+        return {}
+    return dict(EFFECTS)
+
+
+def _spec_value(spec, attr, default):
+    v = getattr(spec, attr, None) if spec is not None else None
+    if v is None and isinstance(spec, dict):
+        v = spec.get(attr)
+    return default if v is None else v
+
+
+def resolve_effect(name: str, context: dict | None = None, model_specs: dict | None = None) -> list[ResolvedParam]:
+    """Fit parameters of effect ``name`` with null, bounds and step filled in.
+
+    Bounds are the library's fit bounds intersected with the model's ``ParamSpec`` bounds;
+    the null value, unit and doc come from the model's spec when it has one.
+    """
+    if name not in FIT_EFFECTS:
+        raise InputError(f"unknown effect {name!r}; known effects: {sorted(FIT_EFFECTS)}.")
+    effect = FIT_EFFECTS[name]
+    specs = model_effect_specs() if model_specs is None else model_specs
+    espec = specs.get(name)
+    pspecs = {}
+    if espec is not None:
+        pspecs = _spec_value(espec, "parameters", {}) or {}
+    ctx = context or {}
+    out = []
+    for p in effect.params:
+        ps = pspecs.get(p.name)
+        if espec is not None and ps is None:
+            raise InputError(
+                f"the fitting library's effect {name}.{p.name} is not a parameter of core.model.EFFECTS[{name!r}] "
+                f"(model has {sorted(pspecs)})."
+            )
+        null = float(_spec_value(ps, "null", p.null if p.null is not None else (1.0 if p.transform == "log" else 0.0)))
+        lo_m = _spec_value(ps, "lower", None)
+        hi_m = _spec_value(ps, "upper", None)
+        lo = max(x for x in (p.lower, lo_m, -math.inf) if x is not None)
+        hi = min(x for x in (p.upper, hi_m, math.inf) if x is not None)
+        if p.transform == "log":
+            lo = max(lo, 1e-12)
+        if not lo <= null <= hi:
+            raise InputError(f"effect {name}.{p.name}: null value {null} outside the fit bounds [{lo}, {hi}].")
+        out.append(ResolvedParam(
+            effect=name, name=p.name, null=null, lower=float(lo), upper=float(hi), transform=p.transform,
+            step=p.step_for(ctx), unit=str(_spec_value(ps, "unit", p.unit)), doc=str(_spec_value(ps, "doc", p.doc)),
+        ))
+    return out
+
+
+def available_effects(model_specs: dict | None = None) -> list[str]:
+    """Library effects the model can simulate (all library effects if the model lists none)."""
+    specs = model_effect_specs() if model_specs is None else model_specs
+    if not specs:
+        return list(FIT_EFFECTS)
+    return [n for n in FIT_EFFECTS if n in specs]

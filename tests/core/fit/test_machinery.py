@@ -1,0 +1,178 @@
+"""Fitting machinery on known problems: noise estimate, split, covariance, score test, library.
+
+These use small analytic forward models (no network simulation), so they are fast and
+isolate the statistics from the mechanics.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from napari_eht_vp.core.errors import InputError  # noqa: E402
+from napari_eht_vp.core.fit import library  # noqa: E402
+from napari_eht_vp.core.fit.base import least_squares_fit, make_problem  # noqa: E402
+from napari_eht_vp.core.fit.diagnose import score_candidates  # noqa: E402
+from napari_eht_vp.core.fit.problem import (  # noqa: E402
+    FreeParam, Measured, Prediction, detect_beats, estimate_noise, split_frames,
+)
+from napari_eht_vp.core.twitch import HillTwitch  # noqa: E402
+
+
+def _measured(disp, t, defl=None, k=None):
+    T, N, _ = disp.shape
+    return Measured(time_s=t, disp_um=disp, rest_um=np.column_stack([np.zeros(N), np.linspace(0, 500, N)]),
+                    row=np.zeros(N, int), col=np.arange(N), axis_yx=np.array([0.0, 1.0]),
+                    deflection_um=defl, stiffness_uN_per_um=k)
+
+
+def _beating(fps=100.0, n=300, rate=1.0, sd=0.05, seed=0, N=6, rho=0.0):
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / fps
+    tw = HillTwitch(peak_kPa=1.0, rate_hz=rate, onset_s=0.2)
+    s = tw.tension_kPa(t)
+    prof = np.linspace(1, -1, N)
+    disp = np.zeros((n, N, 2))
+    disp[..., 1] = 5.0 * s[:, None] * prof[None]
+    e = rng.normal(0, sd, disp.shape)
+    if rho:
+        for i in range(1, n):
+            e[i] = rho * e[i - 1] + math.sqrt(1 - rho**2) * e[i]
+    return t, disp + e, s
+
+
+@pytest.mark.parametrize("sd", [0.02, 0.2])
+def test_noise_estimate_recovers_white_noise_sigma(sd):
+    t, disp, _ = _beating(sd=sd)
+    nz = estimate_noise(_measured(disp, t))
+    assert nz.sigma_disp_um == pytest.approx(sd, rel=0.15)
+    assert nz.inflation < 1.5
+
+
+def test_noise_estimate_detects_correlated_noise():
+    t, disp, _ = _beating(sd=0.1, rho=0.7, n=400)
+    nz = estimate_noise(_measured(disp, t))
+    assert nz.sigma_disp_um == pytest.approx(0.1, rel=0.25)
+    assert 0.45 < nz.rho < 0.85
+    assert nz.inflation > 3
+
+
+def test_beats_and_heldout_split():
+    t, disp, s = _beating(n=300, rate=1.0)
+    m = _measured(disp, t)
+    b = detect_beats(s, 100.0)
+    assert b.peaks.size == 3 and b.rate_hz == pytest.approx(1.0, rel=0.02)
+    train, held, text = split_frames(m, b)
+    # the held-out block is the last beat: it contains the last peak and none of the others
+    assert held[b.peaks[-1]] and not held[b.peaks[:-1]].any()
+    assert np.all(train == ~held) and "last beat" in text
+    # one beat only: a contiguous block of 25 %
+    t1, d1, s1 = _beating(n=120, rate=0.0)
+    m1 = _measured(d1, t1)
+    b1 = detect_beats(s1, 100.0)
+    tr1, h1, text1 = split_frames(m1, b1)
+    assert h1.sum() == 30 and h1[-30:].all() and "contiguous" in text1
+    with pytest.raises(InputError):
+        split_frames(m1, b1, heldout=1.5)
+
+
+class _Linear:
+    """disp = a·f(t)·profile + b·g(t)·profile2 (+ optional candidate c·h(t)·uniform)."""
+
+    def __init__(self, t, N):
+        self.t, self.N = t, N
+        self.f = np.sin(2 * np.pi * t)
+        self.g = np.cos(2 * np.pi * 1.5 * t)
+        self.h = t - t.mean()
+        self.p1 = np.linspace(-1, 1, N)
+        self.p2 = np.linspace(-1, 1, N) ** 2
+
+    def __call__(self, v):
+        d = np.zeros((self.t.size, self.N, 2))
+        d[..., 1] = v["a"] * self.f[:, None] * self.p1 + v["b"] * self.g[:, None] * self.p2
+        d[..., 1] += v.get("rigid_drift.drift_x_um_s", 0.0) * self.t[:, None]
+        d[..., 0] += v.get("rigid_drift.drift_y_um_s", 0.0) * self.t[:, None]
+        return Prediction(d - d[0], None)
+
+
+def test_covariance_matches_linear_theory():
+    rng = np.random.default_rng(3)
+    t = np.arange(200) / 100.0
+    model = _Linear(t, 5)
+    truth = {"a": 2.0, "b": -1.0}
+    sd = 0.1
+    pred = model(truth)
+    est = []
+    for seed in range(2):
+        disp = pred.disp_um + np.random.default_rng(seed).normal(0, sd, pred.disp_um.shape)
+        m = _measured(disp, t)
+        prob = make_problem(m, model, heldout="none")
+        prob.noise.sigma_disp_um, prob.noise.inflation = sd, 1.0
+        free = [FreeParam("a", -10, 10, "lin", 1e-3), FreeParam("b", -10, 10, "lin", 1e-3)]
+        fit = least_squares_fit(prob, free, {"a": 0.5, "b": 0.5})
+        est.append(fit)
+    # analytic σ of a: sd / sqrt(sum over the fitted y-x components of (f p1)²)
+    X = (model.f[:, None] * model.p1[None]).ravel()
+    sa = sd / math.sqrt(float(X @ X))
+    for fit in est:
+        assert fit.values["a"] == pytest.approx(2.0, abs=5 * sa)
+        assert fit.sigma["a"] == pytest.approx(sa, rel=0.1)
+    del rng
+
+
+def test_score_test_finds_drift_and_not_on_null(monkeypatch):
+    monkeypatch.setattr(library, "model_effect_specs", lambda: {})
+    t = np.arange(200) / 100.0
+    model = _Linear(t, 5)
+    sd = 0.1
+    free = [FreeParam("a", -10, 10, "lin", 1e-3), FreeParam("b", -10, 10, "lin", 1e-3)]
+    for drift, expect in ((0.0, False), (0.5, True)):
+        pred = model({"a": 2.0, "b": -1.0, "rigid_drift.drift_x_um_s": drift})
+        disp = pred.disp_um + np.random.default_rng(1).normal(0, sd, pred.disp_um.shape)
+        prob = make_problem(_measured(disp, t), model, heldout="none")
+        prob.noise.sigma_disp_um, prob.noise.inflation = sd, 1.0
+        fit = least_squares_fit(prob, free, {"a": 1.0, "b": 0.0})
+        sc = {s.effect: s for s in score_candidates(prob, fit, ["rigid_drift"])}["rigid_drift"]
+        if expect:
+            assert sc.log10_p < -10
+            assert sc.linear_values["rigid_drift.drift_x_um_s"] == pytest.approx(drift, rel=0.1)
+        else:
+            # under the null the statistic is χ²(2): p is not small
+            assert sc.log10_p > -3
+
+
+def test_library_matches_model_effects():
+    from napari_eht_vp.core.model import EFFECTS
+
+    for name, eff in library.FIT_EFFECTS.items():
+        assert name in EFFECTS, name
+        params = library.resolve_effect(name, {})
+        for p in params:
+            spec = EFFECTS[name].parameters[p.name]
+            assert p.null == spec.null
+            assert spec.lower is None or p.lower >= spec.lower
+            assert spec.upper is None or p.upper <= spec.upper
+            assert p.step > 0
+    # one-sided effects are recognised as such
+    beta = library.resolve_effect("strain_stiffening", {})[0]
+    assert beta.one_sided and beta.direction == 1.0
+    slow = library.resolve_effect("activation_delay", {})[0]
+    assert not slow.one_sided
+    assert {"regional_contractility", "activation_delay", "strain_stiffening", "element_viscosity",
+            "pillar_asymmetry", "rigid_drift", "anisotropy"} <= set(library.FIT_EFFECTS)
+
+
+def test_register_effect_rejects_duplicates_and_bad_transform():
+    e = library.FIT_EFFECTS["rigid_drift"]
+    with pytest.raises(InputError):
+        library.register_effect(e)
+    with pytest.raises(InputError):
+        library.register_effect(library.FitEffect("x_test", "m", (library.FitParam("p", "sqrt"),)))
+    with pytest.raises(InputError):
+        library.resolve_effect("no_such_effect")
