@@ -266,6 +266,7 @@ class ParamsForm(QWidget):
         self._current = params
         self._fields: dict[str, _Field] = {}
         self._subforms: dict[str, ParamsForm] = {}
+        self._collapsible_by_name: dict = {}
         choices, units, labels, ranges = choices or {}, units or {}, labels or {}, ranges or {}
         hints = typing.get_type_hints(self._cls)
         outer = QVBoxLayout(self)
@@ -289,6 +290,7 @@ class ParamsForm(QWidget):
                 self._subforms[f.name] = sub
                 col = QCollapsible(f"{label} parameters")
                 col.addWidget(sub)
+                self._collapsible_by_name[f.name] = col
                 col.collapse(animate=False) if f.name in advanced else col.expand(animate=False)
                 self.collapsibles.append(col)
                 outer.addWidget(col)
@@ -315,6 +317,10 @@ class ParamsForm(QWidget):
     def editor(self, name: str) -> QWidget:
         """The editor widget of a scalar field (for tests and signal connections)."""
         return self._fields[name].editor
+
+    def collapsible(self, name: str):
+        """The superqt ``QCollapsible`` holding the nested form ``name``."""
+        return self._collapsible_by_name[name]
 
     def subform(self, name: str) -> "ParamsForm":
         return self._subforms[name]
@@ -413,7 +419,7 @@ class TaskRunner(QWidget):
         def call():
             return fn(*args, progress=progress, **kwargs)
 
-        worker = create_worker(call, _start_thread=False)
+        worker = create_worker(call, _start_thread=False, _ignore_errors=True)
         self.worker = worker
         self._holder["worker"] = worker
         self._label = label
@@ -425,34 +431,36 @@ class TaskRunner(QWidget):
             b.setEnabled(False)
         t0 = time.monotonic()
 
-        def returned(result):
-            self._finish()
-            self.bar.setRange(0, 1)
-            self.bar.setValue(1)
-            self.status.setText(f"{label}: done in {time.monotonic() - t0:.1f} s.")
-            self.last_state = "done"
-            if on_done is not None:
-                try:
-                    on_done(result)
-                except Exception as exc:  # noqa: BLE001 - show, don't crash the GUI
-                    self._report_error(exc)
-                    self.last_state = "error"
-            self.finished.emit(self.last_state)
+        outcome: dict = {}
 
-        def errored(exc):
+        def finished():
+            if self.worker is not worker:  # a stale worker (already handled)
+                return
             self._finish()
             self.bar.setRange(0, 1)
-            self.bar.setValue(0)
-            if isinstance(exc, Cancelled):
+            if "result" in outcome:
+                self.bar.setValue(1)
+                self.status.setText(f"{label}: done in {time.monotonic() - t0:.1f} s.")
+                self.last_state = "done"
+                if on_done is not None:
+                    try:
+                        on_done(outcome["result"])
+                    except Exception as exc:  # noqa: BLE001 - show, don't crash the GUI
+                        self._report_error(exc)
+                        self.last_state = "error"
+            elif "error" in outcome and not isinstance(outcome["error"], Cancelled):
+                self.bar.setValue(0)
+                self._report_error(outcome["error"])
+                self.last_state = "error"
+            else:  # cancelled (Cancelled raised, or the worker was asked to quit)
+                self.bar.setValue(0)
                 self.status.setText(f"{label}: cancelled.")
                 self.last_state = "cancelled"
-            else:
-                self._report_error(exc)
-                self.last_state = "error"
             self.finished.emit(self.last_state)
 
-        worker.returned.connect(returned)
-        worker.errored.connect(errored)
+        worker.returned.connect(lambda r: outcome.__setitem__("result", r))
+        worker.errored.connect(lambda e: outcome.__setitem__("error", e))
+        worker.finished.connect(finished)
         worker.start()
         return worker
 
@@ -488,10 +496,6 @@ class TaskRunner(QWidget):
         self._cancel.set()
         if self.worker is not None:
             self.status.setText(f"{self._label}: cancelling…")
-            try:
-                self.worker.quit()
-            except RuntimeError:
-                pass
 
     def stop(self, wait_s: float = 5.0):
         """Cancel and wait (bounded) for the worker thread to end; used on close."""

@@ -363,6 +363,8 @@ class SetupWidget(WorkflowWidget):
             self.info.setText("No pillar points: the grid is aligned with the image x axis.")
         shape_yx = tuple(layer.data.shape[-2:]) if layer is not None else None
         _, px = self.physical()
+        if layer is not None:
+            layer.metadata = L.with_meta(layer.metadata, grid_params=self.grid_params().to_dict())
         return self.runner.start(_grid_task, self.set_particles, roi, axis, self.grid_params(), px, shape_yx,
                                  label="Generate particles")
 
