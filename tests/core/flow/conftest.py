@@ -43,6 +43,22 @@ def bump_motion(shape, peak_px, center=None, sigma=None, direction=(0.3, 1.0), s
     return u
 
 
+def contraction_motion(shape, peak_px):
+    """EHT-like contraction: axial displacement −A·sin(0.8π s)(1 − 0.3 η²) (s, η ∈ [−1, 1] along
+    x and y from the centre: ends move inward by up to A px) and a transverse narrowing of
+    0.15·A px; strains up to ~2.5·A/W."""
+    H, W = shape
+
+    def u(y, x):
+        s = (x - W / 2) / (W / 2)
+        eta = (y - H / 2) / (H / 2)
+        dy = -0.15 * peak_px * eta * np.cos(np.pi * s / 2)
+        dx = -peak_px * np.sin(0.8 * np.pi * s) * (1 - 0.3 * eta ** 2)
+        return dy, dx
+
+    return u
+
+
 def render(texture, shape, motion=None, noise=0.0, rng=None, offset=50.0, gain=40.0):
     """Frame of ``texture`` displaced by ``motion`` (forward displacement of reference points)."""
     H, W = shape
@@ -84,7 +100,8 @@ def texture():
 def synth():
     """Namespace with the helpers, for tests."""
     import types
-    return types.SimpleNamespace(Texture=Texture, bump_motion=bump_motion, render=render,
+    return types.SimpleNamespace(Texture=Texture, bump_motion=bump_motion, contraction_motion=contraction_motion,
+                                 beat_amplitude=beat_amplitude, render_sequence=render_sequence, render=render,
                                  true_flow=true_flow, epe_stats=epe_stats)
 
 

@@ -40,7 +40,7 @@ from .params import TVL1Params
 _GRAD_MIN = 1e-8
 
 
-@njit(cache=True, fastmath=True, nogil=True)
+@njit(cache=True, fastmath=True, nogil=True, error_model="numpy")
 def _cubic_weights(t):
     # Keys cubic convolution kernel, a = -0.5 (Catmull–Rom), weights for offsets -1, 0, 1, 2
     a = -0.5
@@ -53,7 +53,7 @@ def _cubic_weights(t):
     return w0, w1, w2, w3
 
 
-@njit(cache=True, fastmath=True, nogil=True)
+@njit(cache=True, fastmath=True, nogil=True, error_model="numpy")
 def warp_bicubic3(img, gy, gx, flow, out_img, out_gy, out_gx):
     """Sample ``img``, ``gy``, ``gx`` (H, W) at (y + flow[..., 0], x + flow[..., 1]).
 
@@ -121,7 +121,7 @@ def warp_bicubic3(img, gy, gx, flow, out_img, out_gy, out_gx):
     return n_out
 
 
-@njit(cache=True, fastmath=True, nogil=True)
+@njit(cache=True, fastmath=True, nogil=True, error_model="numpy")
 def tvl1_warp_iterations(I0, I1w, I1wy, I1wx, flow, p, lam_theta, theta, tau_theta, eps2, max_iter):
     """Inner TV-L1 iterations for one warp (in place on ``flow`` (H, W, 2) and ``p`` (H, W, 4)).
 
@@ -263,6 +263,8 @@ def normalize_pair(I0, I1, value_range=None, mode: str = "minmax"):
     """Images as float32; ``"minmax"`` maps ``value_range`` (default: joint min/max) to 0–255."""
     a = np.asarray(I0, dtype=np.float32)
     b = np.asarray(I1, dtype=np.float32)
+    if not (np.isfinite(a).all() and np.isfinite(b).all()):
+        raise InputError("The images contain NaN or infinite values; optical flow needs finite intensities.")
     if mode == "none":
         return a, b
     if value_range is None:
@@ -270,8 +272,6 @@ def normalize_pair(I0, I1, value_range=None, mode: str = "minmax"):
         hi = float(max(a.max(), b.max()))
     else:
         lo, hi = float(value_range[0]), float(value_range[1])
-    if not np.isfinite(lo) or not np.isfinite(hi):
-        raise InputError("The images contain NaN or infinite values; optical flow needs finite intensities.")
     scale = 255.0 / (hi - lo) if hi > lo else 1.0
     return (a - lo) * scale, (b - lo) * scale
 
