@@ -116,11 +116,13 @@ def beat_amplitude(n_frames, beat_starts, beat_len, peak_px):
     return a
 
 
-def render_sequence(texture, shape, amplitudes, noise=0.0, seed=0, **motion_kw):
-    """(T, H, W) float32 frames; frame t displaced by bump_motion(peak=amplitudes[t])."""
+def render_sequence(texture, shape, amplitudes, noise=0.0, seed=0, motion=None):
+    """(T, H, W) float32 frames; frame t displaced by ``motion(shape, amplitudes[t])``
+    (default :func:`contraction_motion`)."""
+    motion = contraction_motion if motion is None else motion
     rng = np.random.default_rng(seed)
     frames = []
     for a in amplitudes:
-        m = bump_motion(shape, float(a), **motion_kw) if a != 0 else None
+        m = motion(shape, float(a)) if a != 0 else None
         frames.append(render(texture, shape, m, noise=noise, rng=rng))
     return np.stack(frames)
