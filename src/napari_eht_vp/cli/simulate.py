@@ -1,0 +1,159 @@
+"""``eht-vp simulate``: run the spring-network model and write a run folder.
+
+The network comes either from a session file (the VP rest positions after edits and the
+pillar points; the same network ``eht-vp fit`` would build from the tracked run) or from a
+rectangular ``--rows × --cols`` grid over a ``--length-um × --width-um`` strip. The model
+parameters are the defaults, updated by the session's ``model`` entry, then by ``--params``
+(a JSON file with any :class:`ModelParams` fields, effects included). The output folder has the
+same layout as ``eht-vp track`` (tracks.csv, force.csv, summary.json), so simulated and measured
+runs can be compared and fitted directly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..core.errors import InputError
+
+DEFAULT_FPS = 100.0
+DEFAULT_DURATION_S = 1.0
+DEFAULT_PIXEL_SIZE_UM = 1.0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "simulate",
+        help="simulate the spring-network model, write a run folder",
+        description="Simulate the Hill-type 2-D spring network between two pillars and write tracks.csv, "
+                    "force.csv and summary.json into --out (the same formats as 'eht-vp track').",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--out", required=True, help="output run folder")
+    p.add_argument("--session", default=None, help="session JSON: VP positions/pillars (and model) from a tracking session")
+    p.add_argument("--rows", type=int, default=None, help="grid rows (without --session)")
+    p.add_argument("--cols", type=int, default=None, help="grid columns (without --session)")
+    p.add_argument("--length-um", type=float, default=None, dest="length_um", help="strip length, µm (without --session)")
+    p.add_argument("--width-um", type=float, default=None, dest="width_um", help="strip width, µm (without --session)")
+    p.add_argument("--pillar-gap-um", type=float, default=None, dest="pillar_gap_um",
+                   help="distance between the pillar centres, µm (default: length + 2 column spacings)")
+    p.add_argument("--params", default=None, help="model parameters JSON (ModelParams fields, incl. 'effects')")
+    p.add_argument("--fps", type=float, default=None, help=f"output frame rate, frames/s (default: session or {DEFAULT_FPS})")
+    p.add_argument("--duration-s", type=float, default=DEFAULT_DURATION_S, dest="duration_s", help="simulated time, s")
+    p.add_argument("--pixel-size", type=float, default=None, dest="pixel_size",
+                   help=f"µm/px of the written tracks (default: session or {DEFAULT_PIXEL_SIZE_UM})")
+    p.set_defaults(func=run)
+
+
+def _read_json(path, what: str) -> dict:
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the {what} ({exc}).") from exc
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: the {what} is not valid JSON ({exc}).") from exc
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: the {what} must be a JSON object.")
+    return data
+
+
+def _network_from_session(sess: dict, path: Path, pixel_size_um: float):
+    """Network (µm) from a session dict: particles (or the grid from roi + grid) and pillar points."""
+    from ..core.model import Network
+
+    pillars = sess.get("pillars") or {}
+    if not pillars.get("left") or not pillars.get("right"):
+        raise InputError(f"{path}: the session has no pillar points ('pillars': {{left, right}}); mark both pillars.")
+    left = np.asarray(pillars["left"], float).reshape(-1, 2).mean(axis=0)
+    right = np.asarray(pillars["right"], float).reshape(-1, 2).mean(axis=0)
+    parts = sess.get("particles")
+    if parts:
+        pos = np.asarray(parts["positions_px"], float).reshape(-1, 2)
+        n = pos.shape[0]
+        tid = np.asarray(parts.get("track_id", np.arange(n)), int)
+        row = np.asarray(parts.get("row", np.full(n, -1)), int)
+        col = np.asarray(parts.get("col", np.full(n, -1)), int)
+        grid_desc = {"source": "session particles", "n": int(n)}
+    elif sess.get("roi"):
+        try:
+            from ..core.particles import GridParams, make_grid
+        except ImportError as exc:  # pragma: no cover
+            raise InputError(f"{path}: the session has no particles and the grid builder is unavailable ({exc}).") from exc
+        gp = GridParams.from_dict(sess.get("grid") or {})
+        g = make_grid(np.asarray(sess["roi"], float), (left, right), gp, pixel_size_um=pixel_size_um)
+        pos, tid, row, col = g.positions_px, g.track_id, g.row, g.col
+        grid_desc = {"source": "session roi + grid", **gp.to_dict()}
+    else:
+        raise InputError(f"{path}: the session has neither particles nor an ROI; place the VP grid first.")
+    net = Network.from_grid(pos * pixel_size_um, row, col, pillar_left_um=left * pixel_size_um,
+                            pillar_right_um=right * pixel_size_um, node_id=tid)
+    return net, grid_desc
+
+
+def _model_dict(base: dict, session: dict | None, params_file: dict | None) -> dict:
+    d = dict(base)
+    if session:
+        pil = session.get("pillars") or {}
+        if pil.get("stiffness_uN_per_um"):
+            d["pillar_k_uN_per_um"] = float(pil["stiffness_uN_per_um"])
+        if pil.get("stiffness_right_uN_per_um"):
+            d["pillar_k_right_uN_per_um"] = float(pil["stiffness_right_uN_per_um"])
+        if isinstance(session.get("model"), dict):
+            d.update(session["model"])
+    if params_file:
+        d.update(params_file)
+    return d
+
+
+def run(args) -> int:
+    from ..core.model import ModelParams, Network, simulate
+    from ..core.rundir import make_summary, write_run
+
+    sess = None
+    if args.session:
+        if any(v is not None for v in (args.rows, args.cols, args.length_um, args.width_um)):
+            raise InputError("simulate: give either --session or --rows/--cols/--length-um/--width-um, not both.")
+        sess = _read_json(args.session, "session file")
+    elif None in (args.rows, args.cols, args.length_um, args.width_um):
+        raise InputError("simulate: give --session S.json, or all of --rows, --cols, --length-um and --width-um.")
+    fps = args.fps or (sess or {}).get("fps") or DEFAULT_FPS
+    px = args.pixel_size or (sess or {}).get("pixel_size_um") or DEFAULT_PIXEL_SIZE_UM
+    fps, px = float(fps), float(px)
+    if not (fps > 0 and px > 0 and args.duration_s > 0):
+        raise InputError("simulate: --fps, --pixel-size and --duration-s must be > 0.")
+
+    params_file = _read_json(args.params, "parameter file") if args.params else None
+    mp = ModelParams.from_dict(_model_dict({}, sess, params_file))
+
+    if sess is not None:
+        net, grid_desc = _network_from_session(sess, Path(args.session), px)
+    else:
+        dx = args.length_um / max(args.cols - 1, 1)
+        gap = args.pillar_gap_um if args.pillar_gap_um is not None else args.length_um + 2 * dx
+        origin = (2.0 * args.width_um, 0.5 * (gap - args.length_um) + 4.0 * dx)
+        net = Network.rectangular(args.rows, args.cols, args.length_um, args.width_um, pillar_gap_um=gap,
+                                  origin_yx_um=origin)
+        grid_desc = {"source": "rectangular", "rows": args.rows, "cols": args.cols, "length_um": args.length_um,
+                     "width_um": args.width_um, "pillar_gap_um": gap}
+
+    n_frames = max(2, int(round(args.duration_s * fps)))
+    t = np.arange(n_frames) / fps
+    res = simulate(net, mp, t)
+    tracks = res.to_tracks(px, fps)
+    summary = make_summary(
+        "simulate", fps=fps, pixel_size_um=px, axis_yx=net.axis_yx.tolist(), reference_frame=0,
+        grid=grid_desc, pillars=res.pillars_px(px),
+        pillar_stiffness_uN_per_um=[res.stiffness_left_uN_per_um, res.stiffness_right_uN_per_um],
+        model=mp.to_dict(), network=net.summary(), simulation=res.info, n_frames=n_frames,
+        metrics={"peak_force_uN": float(np.max(res.force_uN)),
+                 "peak_deflection_left_um": float(np.max(res.deflection_left_um)),
+                 "peak_deflection_right_um": float(np.max(res.deflection_right_um))},
+        session=str(args.session) if args.session else None,
+    )
+    out = write_run(args.out, tracks, res.to_force(), summary)
+    print(f"eht-vp simulate: {n_frames} frames of {net.n_nodes} nodes; peak force {np.max(res.force_uN):.4g} µN -> {out}")
+    return 0
