@@ -115,7 +115,9 @@ class SyntheticParams(Params):
     tissue_width_px : tissue strip width at the centre (px).
     tissue_end_width_px : strip width where it meets the pillars (px).
     tissue_wrap_px : thickness of the tissue wrapped around each pillar (px).
-    edge_softness_px : width of the soft edges (tissue outline, pillar discs) (px).
+    edge_softness_px : width w (px) of the soft edges (tissue outline, pillar discs), each a
+        ½(1 + tanh(d / w)) profile; keep w ≥ 1.5 px so the edges stay band-limited (their
+        spectrum falls as exp(−π² w f): ≈ 6e-4 at Nyquist for w = 1.5 px).
     rim_width_px, rim_depth : width (px) and depth (fraction of full scale) of the dark rim
         just inside the tissue edge.
     background_level, tissue_level, pillar_level, pillar_ring_level : mean intensities
@@ -793,8 +795,8 @@ class _Scene:
         cy, cx = p.pillar_centres_yx()[k]
         r = np.hypot(np.asarray(y) - cy, np.asarray(x) - cx)
         R = p.pillar_radius_px
-        alpha = _smoothstep(R - r, 0.6 * p.edge_softness_px)
-        ring = _smoothstep(r - (R - p.pillar_ring_px), 0.8 * p.edge_softness_px)
+        alpha = _smoothstep(R - r, p.edge_softness_px)
+        ring = _smoothstep(r - (R - p.pillar_ring_px), p.edge_softness_px)
         # bright top with a gentle radial falloff and faint concentric ripples, dark edge ring
         top = (p.pillar_level - 0.10 * (r / R) ** 2
                + 0.02 * np.cos(2 * np.pi * r / 7.0 + self.pillar_phase[k]) * np.exp(-(r / R) ** 2)
@@ -937,7 +939,7 @@ class SyntheticRecording:
         buf = io.StringIO()
         buf.write(",".join(cols) + "\n")
         fmt = ["%d"] + ["%.9g"] * (len(cols) - 1)
-        np.savetxt(buf, np.column_stack(list(cols.values())), delimiter=",", fmt=fmt)
+        np.savetxt(buf, np.column_stack(list(cols.values())) + 0.0, delimiter=",", fmt=fmt)  # + 0.0: no "-0"
         atomic_write_text(out / "truth_pillars.csv", buf.getvalue())
         return out
 

@@ -449,9 +449,15 @@ def _ome_metadata(xml: str) -> dict:
 def _check_tiff_integrity(path: Path, tif, series) -> None:
     """Raise VideoReadError when pages are missing or point beyond the end of the file."""
     size = path.stat().st_size
-    n_expected = int(np.prod(series.shape[: len(series.shape) - len(series.keyframe.shape)])) if series.keyframe is not None else None
     ij = tif.imagej_metadata or {}
     if tif.is_imagej and ij.get("images") and int(ij["images"]) > len(tif.pages):
+        # ImageJ writes only the first IFD of big stacks: the images follow contiguously
+        p0 = tif.pages[0]
+        offs = getattr(p0, "dataoffsets", ()) or ()
+        frame_bytes = int(np.prod(p0.shape)) * np.dtype(p0.dtype).itemsize if p0.dtype is not None else 0
+        end = (int(offs[0]) + int(ij["images"]) * frame_bytes) if offs and frame_bytes else size + 1
+        if end <= size and p0.is_contiguous:
+            return
         raise VideoReadError(path, f"the file is truncated or corrupt: its ImageJ header announces {ij['images']} "
                              f"images but only {len(tif.pages)} could be read.",
                              "Re-export the recording from the acquisition software or ImageJ (File > Save As > Tiff).")
@@ -467,7 +473,6 @@ def _check_tiff_integrity(path: Path, tif, series) -> None:
                 raise VideoReadError(path, f"the file is truncated: image data ends at byte {end} but the file has "
                                      f"only {size} bytes (an interrupted copy or save?).",
                                      "Copy or export the recording again.")
-    del n_expected
 
 
 def _read_tiff(path: Path, channel: int | None, z: int | None) -> Video:
