@@ -323,3 +323,24 @@ def points_table(data, features=None, pixel_size_um=None) -> dict[str, np.ndarra
 def role_of(layer) -> str | None:
     """The plugin role of a napari layer ("roi", "pillars", "particles", "tracks", ...)."""
     return eht_meta(getattr(layer, "metadata", None)).get("role")
+
+
+def run_from_layer(layer):
+    """The :class:`~napari_eht_vp.core.rundir.RunData` behind a tracks layer.
+
+    The Track widget keeps the in-memory run (with the user's particle edits) in the layer
+    metadata; a layer opened from a run folder carries ``run_dir``; any other tracks layer
+    becomes a run without force or pillars.
+    """
+    from ..core.rundir import RunData, read_run
+
+    sub = eht_meta(layer.metadata)
+    run = sub.get("run")
+    if isinstance(run, RunData):
+        return run
+    if sub.get("run_dir") and Path(sub["run_dir"], "tracks.csv").is_file():
+        return read_run(sub["run_dir"])
+    tracks = tracks_from_layer(layer.data, layer.features, layer.metadata, layer.scale)
+    summary = {"fps": tracks.fps, "pixel_size_um": tracks.pixel_size_um, "axis_yx": tracks.axis_yx.tolist(),
+               "reference_frame": int(tracks.reference_frame)}
+    return RunData(path=None, tracks=tracks, force=None, summary=summary)

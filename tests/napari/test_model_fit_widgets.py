@@ -1,0 +1,71 @@
+"""Model and Fit widgets on a run made from the synthetic ground truth (no tracking needed)."""
+
+import numpy as np
+import pytest
+
+from napari_eht_vp._napari import _layers as L
+
+
+@pytest.fixture(scope="module")
+def truth_run():
+    """A RunData whose tracks and force are the synthetic sample's ground truth."""
+    from napari_eht_vp.core.particles import GridParams, make_grid
+    from napari_eht_vp.core.rundir import RunData, make_summary
+    from napari_eht_vp.core.synthetic import sample_recording
+    from napari_eht_vp.core.tracks import Tracks
+
+    rec = sample_recording()
+    p = rec.params
+    pil = p.pillar_points()
+    grid = make_grid(p.roi_polygon(), (pil["left"][0], pil["right"][0]), GridParams(rows=3, cols=8),
+                     shape_yx=p.shape_yx)
+    pos = rec.truth.positions_px(grid.positions_px)
+    tracks = Tracks(positions_px=pos, track_id=grid.track_id, row=grid.row, col=grid.col, fps=rec.fps,
+                    pixel_size_um=rec.pixel_size_um, axis_yx=p.axis_yx, reference_frame=0)
+    force = rec.truth.force_uN(2.0)
+    summary = make_summary("track", fps=rec.fps, pixel_size_um=rec.pixel_size_um, axis_yx=p.axis_yx.tolist(),
+                           reference_frame=0, pillars=pil, pillar_stiffness_uN_per_um=2.0)
+    return rec, RunData(path=None, tracks=tracks, force=force, summary=summary)
+
+
+@pytest.fixture
+def viewer_run(make_napari_viewer, truth_run):
+    from napari_eht_vp._napari.sample_data import sample_layers
+
+    rec, run = truth_run
+    viewer = make_napari_viewer()
+    for data, kwargs, kind in sample_layers(rec):
+        getattr(viewer, f"add_{kind}")(data, **kwargs)
+    data, kwargs, _ = L.tracks_layer_data(run.tracks, extra_meta={"run": run})
+    viewer.add_tracks(data, **kwargs)
+    return viewer, run
+
+
+def test_model_widget_simulates_in_worker_and_overlays_nodes(viewer_run, qtbot):
+    from napari_eht_vp._napari.widgets.model import ModelWidget
+    from napari_eht_vp.core.model import Network, simulate
+
+    viewer, run = viewer_run
+    w = ModelWidget(viewer)
+    qtbot.addWidget(w)
+    assert w.params().pillar_k_uN_per_um == pytest.approx(2.0)  # prefilled from the run
+    w.form.editor("E_kPa").setValue(7.5)
+    w.simulate()
+    qtbot.waitUntil(lambda: not w.runner.running, timeout=60000)
+    assert w.runner.last_state == "done", w.runner.status.text()
+    layer = viewer.layers["model nodes"]
+    assert L.role_of(layer) == "model"
+    T, N = run.tracks.n_frames, run.tracks.n_tracks
+    assert layer.data.shape == (T * N, 3)
+    # exactly the core simulation of the same network and parameters
+    net = Network.from_tracks(run.tracks, run.summary["pillars"])
+    sim = simulate(net, w.params(), run.tracks.time_s)
+    expected = sim.positions_um / run.tracks.pixel_size_um
+    np.testing.assert_allclose(layer.data[:, 1:].reshape(T, N, 2), expected, atol=1e-9)
+    np.testing.assert_allclose(layer.data[:N, 1:], run.tracks.positions_px[0], atol=1e-9)  # rest at t=0
+    # the points follow the current frame
+    assert layer.ndim == 3 and str(layer.projection_mode) == "none"
+    np.testing.assert_array_equal(layer.data[:, 0], np.repeat(np.arange(T), N))
+    assert w.params().E_kPa == 7.5
+    lines = [ln.get_label() for ln in w.axes[0].get_lines()]
+    assert "measured" in lines and "model" in lines
