@@ -3,9 +3,11 @@
 Definitions (all times in s; crossing times are linearly interpolated between frames, the
 peak by a parabola through the three samples around the maximum):
 
-* **baseline**: the diastolic level, a piecewise-linear curve through the diastolic points
-  (the mean of the lowest 20 % of the samples of every inter-beat interval, placed at their
-  mean time; constant before the first and after the last). It removes slow drift.
+* **baseline**: the diastolic level, a piecewise-linear curve through one point per quiet diastolic stretch: the median time and median
+  value of the samples outside every beat (one frame before its onset to its RT90 crossing
+  + RT90/2) and below 5 % of the amplitude; extrapolated linearly from the two nearest points
+  before the first and after the last stretch. It removes slow drift. (A first estimate, used to
+  find the beats, goes through the mean of the lowest 20 % of each inter-beat interval.)
   The *amplitude* A of a beat is its peak minus the baseline at the peak.
 * **onset**: the last time before the peak at which the baseline-corrected signal rises
   through ``max(onset_fraction · A, 3 σ)``, σ = noise level (robust std of the diastolic
@@ -169,6 +171,42 @@ def _baseline(x, peaks, fps, detrend):
     return np.interp(np.arange(T), tt, vv)
 
 
+def _quiet_baseline(x, y, t, beats, fps):
+    """Baseline through the quiet diastolic stretches: samples outside every beat (from one
+    frame before its onset to its RT90 crossing + half its RT90) and below 5 % of the
+    amplitude; one point (median time, median value) per stretch of ≥ 3 samples."""
+    T = x.size
+    busy = np.zeros(T, bool)
+    amps = [b["amplitude"] for b in beats if math.isfinite(b["amplitude"])]
+    if not amps:
+        return None
+    amp = float(np.median(amps))
+    for b in beats:
+        on = b["onset_s"] if math.isfinite(b["onset_s"]) else 0.0
+        end = b["peak_s"] + 1.5 * b["rt90_s"] if math.isfinite(b["rt90_s"]) else t[-1] + 1.0
+        busy[(t >= on - 1.0 / fps) & (t <= end)] = True
+    quiet = ~busy & (y < 0.05 * amp)
+    pts_t, pts_v = [], []
+    idx = np.flatnonzero(quiet)
+    if idx.size == 0:
+        return None
+    breaks = np.flatnonzero(np.diff(idx) > 1)
+    for run in np.split(idx, breaks + 1):
+        if run.size >= 3:
+            pts_t.append(float(np.median(t[run])))
+            pts_v.append(float(np.median(x[run])))
+    if not pts_t:
+        return None
+    base = np.interp(t, pts_t, pts_v)
+    if len(pts_t) >= 2:  # linear extrapolation beyond the first/last quiet stretch (drift)
+        lo, hi = t < pts_t[0], t > pts_t[-1]
+        s0 = (pts_v[1] - pts_v[0]) / (pts_t[1] - pts_t[0])
+        s1 = (pts_v[-1] - pts_v[-2]) / (pts_t[-1] - pts_t[-2])
+        base[lo] = pts_v[0] + s0 * (t[lo] - pts_t[0])
+        base[hi] = pts_v[-1] + s1 * (t[hi] - pts_t[-1])
+    return base
+
+
 def detect_beats(signal, fps: float, params: BeatParams | None = None, *, name: str = "signal",
                  unit: str = "", warn: bool = True) -> BeatResult:
     """Detect beats in ``signal`` (T,) sampled at ``fps`` (frames/s) and measure twitch metrics.
@@ -208,49 +246,60 @@ def detect_beats(signal, fps: float, params: BeatParams | None = None, *, name: 
     base = _baseline(x, peaks, fps, p.detrend)
     y = x - base
 
-    # noise: robust std of differences in the diastolic part
-    amp_all = np.percentile(y, 99) - np.percentile(y, 1)
-    dia = y < 0.1 * amp_all
-    dd = np.diff(y[dia]) if dia.sum() > 3 else np.diff(y)
-    sigma = 1.4826 * np.median(np.abs(dd - np.median(dd))) / np.sqrt(2) if dd.size else 0.0
-    vel = np.gradient(x, 1.0 / fps)
+    def measure(base):
+        y = x - base
+        # noise: robust std of differences in the diastolic part
+        amp_all = np.percentile(y, 99) - np.percentile(y, 1)
+        dia = y < 0.1 * amp_all
+        dd = np.diff(y[dia]) if dia.sum() > 3 else np.diff(y)
+        sigma = 1.4826 * np.median(np.abs(dd - np.median(dd))) / np.sqrt(2) if dd.size else 0.0
+        vel = np.gradient(x, 1.0 / fps)
 
-    beats = []
-    prev_peak_t = None
-    for k, i in enumerate(peaks):
-        # parabolic sub-frame peak
-        if 0 < i < T - 1:
-            a, b, c = y[i - 1], y[i], y[i + 1]
-            den = a - 2 * b + c
-            off = 0.5 * (a - c) / den if den != 0 else 0.0
-            off = float(np.clip(off, -0.5, 0.5))
-            amp = b - 0.25 * (a - c) * off
-        else:
-            off, amp = 0.0, y[i]
-        tp = t[i] + off / fps
-        peak_value = float(x[i] if off == 0 else amp + base[i])
-        lo = peaks[k - 1] if k > 0 else 0
-        hi = peaks[k + 1] if k + 1 < len(peaks) else T - 1
-        thr = max(p.onset_fraction * amp, 3.0 * sigma)
-        onset = _cross(t, y, i, lo, thr, rising=True) if i > lo else float("nan")
-        t50u = _cross(t, y, i, lo, 0.5 * amp, rising=True)
-        t10u = _cross(t, y, i, lo, 0.1 * amp, rising=True)
-        t90u = _cross(t, y, i, lo, 0.9 * amp, rising=True)
-        t50d = _cross(t, y, i, hi, 0.5 * amp, rising=False)
-        t10d = _cross(t, y, i, hi, 0.1 * amp, rising=False)
-        i_on = int(np.floor(onset * fps)) if math.isfinite(onset) else lo
-        i_90 = int(np.ceil(t10d * fps)) if math.isfinite(t10d) else hi
-        vmax = float(np.max(vel[max(i_on, 0):i + 1])) if i >= i_on else float("nan")
-        vmin = float(-np.min(vel[i:min(i_90, T - 1) + 1]))
-        rate = 1.0 / (tp - prev_peak_t) if prev_peak_t is not None else float("nan")
-        prev_peak_t = tp
-        beats.append({
-            "beat": k, "signal": name, "complete": bool(math.isfinite(onset) and math.isfinite(t10d)),
-            "onset_s": onset, "peak_s": float(tp), "peak_value": peak_value, "amplitude": float(amp),
-            "rate_hz": float(rate), "time_to_peak_s": float(tp - onset), "rt50_s": float(t50d - tp),
-            "rt90_s": float(t10d - tp), "fwhm_s": float(t50d - t50u), "rise_10_90_s": float(t90u - t10u),
-            "max_contraction_velocity": vmax, "max_relaxation_velocity": vmin,
-        })
+        beats = []
+        prev_peak_t = None
+        for k, i in enumerate(peaks):
+            # parabolic sub-frame peak
+            if 0 < i < T - 1:
+                a, b, c = y[i - 1], y[i], y[i + 1]
+                den = a - 2 * b + c
+                off = 0.5 * (a - c) / den if den != 0 else 0.0
+                off = float(np.clip(off, -0.5, 0.5))
+                amp = b - 0.25 * (a - c) * off
+            else:
+                off, amp = 0.0, y[i]
+            tp = t[i] + off / fps
+            peak_value = float(x[i] if off == 0 else amp + base[i])
+            lo = peaks[k - 1] if k > 0 else 0
+            hi = peaks[k + 1] if k + 1 < len(peaks) else T - 1
+            thr = max(p.onset_fraction * amp, 3.0 * sigma)
+            onset = _cross(t, y, i, lo, thr, rising=True) if i > lo else float("nan")
+            t50u = _cross(t, y, i, lo, 0.5 * amp, rising=True)
+            t10u = _cross(t, y, i, lo, 0.1 * amp, rising=True)
+            t90u = _cross(t, y, i, lo, 0.9 * amp, rising=True)
+            t50d = _cross(t, y, i, hi, 0.5 * amp, rising=False)
+            t10d = _cross(t, y, i, hi, 0.1 * amp, rising=False)
+            i_on = int(np.floor(onset * fps)) if math.isfinite(onset) else lo
+            i_90 = int(np.ceil(t10d * fps)) if math.isfinite(t10d) else hi
+            vmax = float(np.max(vel[max(i_on, 0):i + 1])) if i >= i_on else float("nan")
+            vmin = float(-np.min(vel[i:min(i_90, T - 1) + 1]))
+            rate = 1.0 / (tp - prev_peak_t) if prev_peak_t is not None else float("nan")
+            prev_peak_t = tp
+            beats.append({
+                "beat": k, "signal": name, "complete": bool(math.isfinite(onset) and math.isfinite(t10d)),
+                "onset_s": onset, "peak_s": float(tp), "peak_value": peak_value, "amplitude": float(amp),
+                "rate_hz": float(rate), "time_to_peak_s": float(tp - onset), "rt50_s": float(t50d - tp),
+                "rt90_s": float(t10d - tp), "fwhm_s": float(t50d - t50u), "rise_10_90_s": float(t90u - t10u),
+                "max_contraction_velocity": vmax, "max_relaxation_velocity": vmin,
+            })
+        return beats, y
+
+    beats, y = measure(base)
+    if p.detrend and len(beats) >= 1:
+        base2 = _quiet_baseline(x, y, t, beats, fps)
+        if base2 is not None:
+            base = base2
+            beats, y = measure(base)
+
     complete = [b for b in beats if b["complete"]]
     mean = {}
     for m in _METRICS:

@@ -27,7 +27,7 @@ from scipy import ndimage as ndi
 
 from .errors import InputError, MetadataError
 from .params import Params
-from .roi import as_polygon, check_roi, roi_mask
+from .roi import as_polygon, check_roi, roi_mask, signed_distance_to_polygon
 from .tracks import axis_from_points, perpendicular
 
 __all__ = ["GridParams", "ParticleGrid", "make_grid", "resolve_axis"]
@@ -148,6 +148,17 @@ def _sample(dist, pts_yx):
     return ndi.map_coordinates(dist, [pts_yx[..., 0], pts_yx[..., 1]], order=1, mode="constant", cval=0.0)
 
 
+def _exact_inset(pts_yx, poly, shape_yx):
+    """Exact distance (px) of points to the ROI outline (negative outside) and the image border
+    (pixel centres 0 … Y−1, X−1), whichever is smaller."""
+    p = np.asarray(pts_yx, float)
+    flat = p.reshape(-1, 2)
+    d = signed_distance_to_polygon(flat, poly)
+    Y, X = shape_yx
+    border = np.minimum.reduce([flat[:, 0], Y - 1 - flat[:, 0], flat[:, 1], X - 1 - flat[:, 1]])
+    return np.minimum(d, border).reshape(p.shape[:-1])
+
+
 def make_grid(roi_polygon_yx, axis_yx, params: GridParams | None = None, pixel_size_um: float | None = None,
               shape_yx=None) -> ParticleGrid:
     """Virtual-particle grid inside an ROI, aligned with the tissue axis.
@@ -198,7 +209,8 @@ def make_grid(roi_polygon_yx, axis_yx, params: GridParams | None = None, pixel_s
         ls = np.arange(np.floor((q_pix.min() - qc) / h), np.ceil((q_pix.max() - qc) / h) + 1)
         K, L = np.meshgrid(ks, ls)  # L: rows (perp), K: cols (axis)
         pts = (centre[None, None] + ((K * h)[..., None]) * axis + ((L * h)[..., None]) * perp)
-        ok = _sample(dist, pts) >= inset
+        ok = _sample(dist, pts) >= inset - 1.5
+        ok[ok] = _exact_inset(pts[ok], poly, shape_yx) >= inset
         if not ok.any():
             raise InputError(
                 f"No grid point with spacing {params.spacing_um} µm fits inside the ROI; use a smaller spacing."
@@ -218,9 +230,11 @@ def make_grid(roi_polygon_yx, axis_yx, params: GridParams | None = None, pixel_s
         sc, qc = centre @ axis, centre @ perp
         base = centre - sc * axis - qc * perp  # point with s = 0, q = 0
 
-        def extent(s):
+        def extent(s, exact=False):
             line = base[None] + s * axis[None] + q_fine[:, None] * perp[None]
-            ok = _sample(dist, line) >= inset
+            ok = _sample(dist, line) >= (inset - 1.5 if exact else inset)
+            if exact and ok.any():
+                ok[ok] = _exact_inset(line[ok], poly, shape_yx) >= inset
             if not ok.any():
                 return None
             # longest run of consecutive inside samples
@@ -238,6 +252,16 @@ def make_grid(roi_polygon_yx, axis_yx, params: GridParams | None = None, pixel_s
             raise InputError("The ROI is too small for the grid; draw a larger ROI or reduce the inset.")
         s_use = s_fine[usable]
         s_lo, s_hi = float(s_use.min()), float(s_use.max())
+        # the distance transform is approximate (pixel centres): move the ends inwards until the
+        # exact inset holds there
+        for _ in range(40):
+            if s_hi <= s_lo or extent(s_lo, exact=True) is not None:
+                break
+            s_lo += 0.25
+        for _ in range(40):
+            if s_hi <= s_lo or extent(s_hi, exact=True) is not None:
+                break
+            s_hi -= 0.25
         if cols > 1 and (s_hi - s_lo) / (cols - 1) < 1.0:
             raise InputError(
                 f"The ROI is too small for {cols} columns: the usable length along the axis is "
@@ -248,7 +272,7 @@ def make_grid(roi_polygon_yx, axis_yx, params: GridParams | None = None, pixel_s
         positions, row, col = [], [], []
         min_row_gap = np.inf
         for j, s in enumerate(s_cols):
-            e = extent(s)
+            e = extent(s, exact=True)
             if e is None:
                 continue
             q0, q1 = e

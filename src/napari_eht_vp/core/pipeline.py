@@ -34,12 +34,13 @@ from .session import Session
 from .tracking import DOUBTFUL_QUALITY, FlowCache, resolve_reference, track_points
 from .tracks import Tracks, axis_from_points
 
-__all__ = ["run_track", "track_recording", "TrackResult", "roi_axis", "mean_displacement_um"]
+__all__ = ["run_track", "TrackResult", "roi_axis", "mean_displacement_um"]
 
 
 @dataclasses.dataclass
 class TrackResult:
-    """Everything :func:`run_track` computed (``run`` is what was written)."""
+    """Everything :func:`run_track` computed. ``run`` is the :class:`RunData` (what was written);
+    ``path``, ``tracks`` and ``summary`` are also available directly, like on a RunData."""
 
     run: RunData
     grid: ParticleGrid
@@ -47,6 +48,18 @@ class TrackResult:
     force: ForceTrace | None
     beats: dict
     session: Session
+
+    @property
+    def path(self):
+        return self.run.path
+
+    @property
+    def tracks(self) -> Tracks:
+        return self.run.tracks
+
+    @property
+    def summary(self) -> dict:
+        return self.run.summary
 
 
 def roi_axis(roi_yx) -> np.ndarray:
@@ -91,16 +104,7 @@ def _reference_info_summary(info: dict) -> dict:
     return {k: info[k] for k in keep if k in info}
 
 
-def run_track(video=None, session=None, **kwargs) -> RunData:
-    """Track a recording and write its run folder; returns the :class:`RunData`.
-
-    Same arguments as :func:`track_recording` (which also returns the grid, the pillar tracks
-    and the beat results).
-    """
-    return track_recording(video, session, **kwargs).run
-
-
-def track_recording(
+def run_track(
     video=None,
     session: Session | str | Path | None = None,
     *,

@@ -5,13 +5,9 @@ An ROI is a polygon ``(K, 2)`` of vertices ``[y, x]`` in px (napari Shapes conve
 A rectangle may also be given by two opposite corners ``[[y0, x0], [y1, x1]]``
 (``(2, 2)``); :func:`as_polygon` expands it to four vertices.
 
-:func:`suggest_roi` proposes the tissue region from the video itself: the tissue is the
-part of the field of view that *moves and is textured*, so it combines the temporal
-standard deviation of the frames (motion of texture) with the local spatial contrast of
-the mean projection (texture), thresholds the combination with Otsu's method, cleans it with
-morphological opening/closing, keeps the connected component that lies between the pillars
-(or the largest one), smooths its outline and simplifies it to a polygon with
-``cv2.approxPolyDP``.
+:func:`suggest_roi` proposes the tissue region from the video itself (temporal mean
+projection, Otsu threshold, morphology, the component between the pillars, smoothing,
+``cv2.approxPolyDP``); see its docstring.
 """
 
 from __future__ import annotations
@@ -97,13 +93,21 @@ def roi_mask(roi, shape_yx) -> np.ndarray:
 
 
 def signed_distance_to_polygon(points_yx, roi) -> np.ndarray:
-    """Signed distance (px) of points to the polygon outline: > 0 inside, < 0 outside."""
-    import cv2
+    """Exact signed distance (px) of points to the polygon outline: > 0 inside, < 0 outside."""
+    from matplotlib.path import Path as MplPath
 
     p = as_polygon(roi)
-    contour = p[:, ::-1].astype(np.float32).reshape(-1, 1, 2)
     pts = np.asarray(points_yx, float).reshape(-1, 2)
-    return np.array([cv2.pointPolygonTest(contour, (float(x), float(y)), True) for y, x in pts])
+    a = p
+    b = np.roll(p, -1, axis=0)
+    ab = b - a  # (K, 2)
+    ap = pts[:, None, :] - a[None]  # (N, K, 2)
+    L2 = np.maximum((ab ** 2).sum(-1), 1e-300)
+    t = np.clip((ap * ab[None]).sum(-1) / L2[None], 0.0, 1.0)
+    proj = a[None] + t[..., None] * ab[None]
+    d = np.sqrt(((pts[:, None, :] - proj) ** 2).sum(-1)).min(axis=1)
+    inside = MplPath(p[:, ::-1]).contains_points(pts[:, ::-1])
+    return np.where(inside, d, -d)
 
 
 def points_in_roi(points_yx, roi, inset_px: float = 0.0) -> np.ndarray:
@@ -169,17 +173,24 @@ def suggest_roi(
 ) -> np.ndarray:
     """Suggest the tissue ROI polygon ``(K, 2)`` [y, x] px from the video.
 
+    Method: in brightfield the tissue differs in brightness from the background (usually
+    darker: it absorbs and scatters). The temporal mean of up to ``max_frames`` evenly spaced
+    frames is smoothed (Gaussian, ``smooth_px``, default ≈ 1 % of the image size, ≥ 2 px) and
+    split into two classes by Otsu's threshold. The tissue class is the one found on the
+    middle of the pillar-to-pillar segment (with ``pillars``) or, without pillars, the class
+    of the central 20 % of the image (EHT recordings are centred on the tissue). The mask is
+    cleaned by a morphological opening and closing, small holes (< 1 % of the image) are
+    filled, and the connected component crossing the pillar segment (without pillars: the one
+    covering most of the image centre) is kept. With pillars the ROI is cut perpendicular to the axis just inside each pillar top
+    (at the pillar-top radius found by :func:`core.pillars.estimate_pillar_radius` + 2 px, or
+    ``exclude_pillars_px`` from the pillar centre), so it covers the tissue *between* the
+    pillars. Finally the outline is smoothed and simplified (``cv2.approxPolyDP``, tolerance
+    ``simplify_px``, default 1.5 px).
+
     Parameters
     ----------
-    frames : (T, Y, X) array-like (read frame by frame; at most ``max_frames`` evenly spaced
-        frames are used).
-    pillars : optional ``{"left": [[y, x], ...], "right": [[y, x], ...]}`` px. When given, the
-        ROI is restricted to the tissue *between* the pillars: the component crossing the
-        segment between the pillar centres is kept and everything beyond the pillar centres
-        along the axis (plus ``exclude_pillars_px``, default 15 % of the pillar distance) is
-        cut off.
-    smooth_px : Gaussian smoothing (px) of the feature map; default ≈ 1 % of the image size.
-    simplify_px : tolerance (px) of ``cv2.approxPolyDP``; default 1.5 px.
+    frames : (T, Y, X) array-like (read frame by frame).
+    pillars : optional ``{"left": [[y, x], ...], "right": [[y, x], ...]}`` px.
 
     Returns
     -------
@@ -191,26 +202,12 @@ def suggest_roi(
     T, Y, X = stack.shape
     size = float(min(Y, X))
     sigma = float(smooth_px) if smooth_px is not None else max(2.0, 0.01 * size)
-    mean = stack.mean(0)
-    # texture: local standard deviation of the mean projection
-    m1 = ndi.gaussian_filter(mean, sigma)
-    m2 = ndi.gaussian_filter(mean * mean, sigma)
-    texture = np.sqrt(np.clip(m2 - m1 * m1, 0, None))
-    feature = _normalise(texture)
-    if T >= 3:
-        tstd = ndi.gaussian_filter(stack.std(0), sigma)
-        tn = _normalise(tstd)
-        # motion dominates when the recording moves; texture alone otherwise
-        feature = 0.65 * tn + 0.35 * feature if np.ptp(tstd) > 0 else feature
-    feature = ndi.gaussian_filter(feature, sigma)
-    thr = _otsu(feature)
-    mask = feature > thr
-    r = max(1, int(round(sigma)))
-    se = ndi.generate_binary_structure(2, 1)
-    mask = ndi.binary_opening(mask, se, iterations=r)
-    mask = ndi.binary_closing(mask, se, iterations=2 * r)
-    mask = ndi.binary_fill_holes(mask)
-
+    mean = ndi.gaussian_filter(stack.mean(0), sigma)
+    if not np.ptp(mean) > 1e-6 * max(1.0, float(np.abs(mean).max())):
+        raise InputError("suggest_roi: the video has no contrast (uniform frames); draw the ROI by hand.")
+    thr = _otsu(mean)
+    dark = mean < thr
+    left = right = axis = None
     if pillars is not None:
         left = np.asarray(pillars["left"], float).reshape(-1, 2).mean(0)
         right = np.asarray(pillars["right"], float).reshape(-1, 2).mean(0)
@@ -219,19 +216,46 @@ def suggest_roi(
         if dist == 0:
             raise InputError("suggest_roi: the left and right pillar points coincide.")
         axis = d / dist
-        excl = float(exclude_pillars_px) if exclude_pillars_px is not None else 0.15 * dist
+        ts = np.linspace(0.3, 0.7, 41)
+        seg = left[None] + ts[:, None] * d[None]
+        vals = ndi.map_coordinates(mean, [np.clip(seg[:, 0], 0, Y - 1), np.clip(seg[:, 1], 0, X - 1)], order=1)
+        tissue_dark = bool(np.mean(vals < thr) >= 0.5)
+    else:
+        cy0, cy1, cx0, cx1 = int(0.4 * Y), int(0.6 * Y) + 1, int(0.4 * X), int(0.6 * X) + 1
+        tissue_dark = bool(dark[cy0:cy1, cx0:cx1].mean() >= 0.5)
+    mask = dark if tissue_dark else ~dark
+    r = max(1, int(round(sigma)))
+    se = ndi.generate_binary_structure(2, 1)
+    mask = ndi.binary_opening(mask, se, iterations=r)
+    mask = ndi.binary_closing(mask, se, iterations=r)
+    holes = ndi.binary_fill_holes(mask) & ~mask
+    hl, hn = ndi.label(holes)
+    if hn:
+        hs = ndi.sum(holes, hl, index=np.arange(1, hn + 1))
+        small = np.flatnonzero(hs < 0.01 * Y * X) + 1
+        mask |= np.isin(hl, small)
+
+    if pillars is not None:
+        if exclude_pillars_px is not None:
+            cut_l = cut_r = float(exclude_pillars_px)
+        else:
+            from .pillars import estimate_pillar_radius
+
+            img0 = stack.mean(0)
+            cap = 0.4 * dist
+            cut_l = min(cap, estimate_pillar_radius(img0, left, max_radius_px=cap) + 2.0)
+            cut_r = min(cap, estimate_pillar_radius(img0, right, max_radius_px=cap) + 2.0)
         yy, xx = np.mgrid[0:Y, 0:X]
-        s = (yy - left[0]) * axis[0] + (xx - left[1]) * axis[1]
-        mask &= (s >= excl) & (s <= dist - excl)
+        sax = (yy - left[0]) * axis[0] + (xx - left[1]) * axis[1]
+        mask &= (sax >= cut_l) & (sax <= dist - cut_r)
     labels, n = ndi.label(mask)
     if n == 0:
-        raise InputError("suggest_roi: found no moving/textured region; draw the ROI by hand.")
+        raise InputError("suggest_roi: found no tissue-like region; draw the ROI by hand.")
     sizes = ndi.sum(mask, labels, index=np.arange(1, n + 1))
     keep = int(np.argmax(sizes)) + 1
     if pillars is not None:
-        # prefer the component crossing the pillar-to-pillar segment
-        ts = np.linspace(0.0, 1.0, 200)
-        seg = left[None] + ts[:, None] * d[None]
+        ts = np.linspace(0.0, 1.0, 400)
+        seg = left[None] + ts[:, None] * (right - left)[None]
         iy = np.clip(seg[:, 0].round().astype(int), 0, Y - 1)
         ix = np.clip(seg[:, 1].round().astype(int), 0, X - 1)
         hit = labels[iy, ix]
@@ -239,8 +263,14 @@ def suggest_roi(
         if hit.size:
             cand = np.unique(hit)
             keep = int(cand[np.argmax(sizes[cand - 1])])
+    else:
+        central = labels[cy0:cy1, cx0:cx1]
+        central = central[central > 0]
+        if central.size:
+            keep = int(np.bincount(central).argmax())
     comp = labels == keep
-    # smooth the outline
+    if comp.mean() > 0.9:
+        raise InputError("suggest_roi: could not separate the tissue from the background; draw the ROI by hand.")
     comp = ndi.gaussian_filter(comp.astype(np.float32), sigma) > 0.5
     if not comp.any():
         raise InputError("suggest_roi: the tissue region vanished after smoothing; draw the ROI by hand.")

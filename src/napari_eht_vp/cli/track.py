@@ -1,0 +1,212 @@
+"""``eht-vp track``: virtual-particle tracking, pillar force and beats → a run folder.
+
+Input file formats (see docs/tracking.md):
+
+* ``--roi ROI.json``: a JSON list of ``[y, x]`` vertices in px (or ``{"roi": [...]}``).
+* ``--pillars P.json``: ``{"left": [[y, x], ...], "right": [[y, x], ...]}`` px (pillar-top
+  points at rest).
+* ``--pillar-mask LABELS.tif``: a label image, 1 = left pillar top, 2 = right (its
+  centroids become the pillar points, its size the tracked disc radius).
+* ``--session S.json``: a session file (:mod:`napari_eht_vp.core.session`); flags override it.
+
+Prints the output folder on success.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from pathlib import Path
+
+from ..core.errors import InputError
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "track",
+        help="track virtual particles and pillars in a video, write a run folder",
+        description="Track a virtual-particle grid and the pillars of an EHT recording with optical flow; "
+                    "compute pillar force and beat metrics; write tracks.csv, pillars.csv, force.csv, "
+                    "beats.csv and summary.json into --out.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("video", nargs="?", default=None, help="recording (TIFF stack, folder of TIFFs, AVI/MP4); "
+                   "default: the session's video")
+    p.add_argument("--out", required=True, help="output run folder")
+    p.add_argument("--session", default=None, help="session JSON file with all inputs")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--roi", default=None, help="ROI JSON: list of [y, x] vertices (px)")
+    g.add_argument("--auto-roi", action="store_true", dest="auto_roi", help="suggest the ROI from the video")
+    pg = p.add_mutually_exclusive_group()
+    pg.add_argument("--pillars", default=None, help='pillar points JSON: {"left": [[y, x], ...], "right": [...]}')
+    pg.add_argument("--pillar-mask", default=None, dest="pillar_mask",
+                    help="label image of the pillar tops (1 = left, 2 = right)")
+    p.add_argument("--rows", type=int, default=None, help="VP grid rows (across the axis; default 5)")
+    p.add_argument("--cols", type=int, default=None, help="VP grid columns (along the axis; default 20)")
+    p.add_argument("--spacing-um", type=float, default=None, dest="spacing_um", help="VP lattice spacing, µm "
+                   "(instead of --rows/--cols)")
+    p.add_argument("--inset", type=float, default=None, help="VP inset from the ROI edge, px (default 5)")
+    p.add_argument("--fps", type=float, default=None, help="frame rate, frames/s (overrides the file)")
+    p.add_argument("--pixel-size", type=float, default=None, dest="pixel_size",
+                   help="pixel size, µm/px (overrides the file)")
+    p.add_argument("--pillar-stiffness", type=float, default=None, dest="pillar_stiffness",
+                   help="pillar stiffness, µN/µm (without it only deflections are reported)")
+    p.add_argument("--pillar-method", choices=("auto", "template", "phase", "flow"), default=None,
+                   dest="pillar_method", help="pillar tracking method (default auto = template)")
+    p.add_argument("--method", choices=("tvl1", "dis", "farneback"), default=None, help="optical flow (default tvl1)")
+    p.add_argument("--mode", choices=("reference", "frame_to_frame"), default=None, help="flow mode (default reference)")
+    p.add_argument("--reference-frame", type=int, default=None, dest="reference_frame",
+                   help="rest frame index (default: automatic)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def _read_json(path, what):
+    try:
+        return json.loads(Path(path).read_text())
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the {what} file ({exc}).") from exc
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: the {what} file is not valid JSON ({exc.msg}, line {exc.lineno}).") from exc
+
+
+def read_roi_json(path):
+    """ROI polygon from ``ROI.json`` (a list of [y, x], or {"roi": [...]})."""
+    d = _read_json(path, "ROI")
+    if isinstance(d, dict):
+        d = d.get("roi", d.get("polygon"))
+    if not isinstance(d, list) or not d:
+        raise InputError(f"{path}: an ROI file must hold a list of [y, x] vertices (px).")
+    return d
+
+
+def read_pillars_json(path):
+    """``{"left": [[y, x], ...], "right": [...]}`` from ``P.json``."""
+    d = _read_json(path, "pillars")
+    if not isinstance(d, dict) or "left" not in d or "right" not in d:
+        raise InputError(f'{path}: a pillars file must be {{"left": [[y, x], ...], "right": [[y, x], ...]}} (px).')
+    out = {}
+    for side in ("left", "right"):
+        v = d[side]
+        if isinstance(v, (list, tuple)) and len(v) == 2 and all(isinstance(c, (int, float)) for c in v):
+            v = [v]  # a single point
+        out[side] = v
+    return out
+
+
+class _Progress:
+    def __init__(self, enabled: bool):
+        self.enabled = enabled and sys.stderr is not None
+        self.bar = None
+        self._simple_last = -1
+
+    def __call__(self, done, total, *args):
+        if not self.enabled:
+            return
+        try:
+            from tqdm import tqdm
+        except ImportError:  # pragma: no cover - tqdm is a dependency of napari
+            pct = int(100 * done / max(total, 1))
+            if pct != self._simple_last:
+                self._simple_last = pct
+                sys.stderr.write(f"\rtracking {pct:3d}%")
+                sys.stderr.flush()
+            return
+        if self.bar is None:
+            self.bar = tqdm(total=total, desc="tracking", unit="frame", file=sys.stderr, leave=False)
+        self.bar.total = total
+        self.bar.n = done
+        self.bar.refresh()
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+        elif self.enabled and self._simple_last >= 0:
+            sys.stderr.write("\n")
+
+
+def run(args) -> int:
+    from ..core.flow import FlowParams
+    from ..core.particles import GridParams
+    from ..core.pillars import PillarParams, pillar_points_from_mask
+    from ..core.pipeline import run_track
+    from ..core.session import Session
+
+    session = Session.load(args.session) if args.session else Session()
+    video = args.video if args.video is not None else session.video
+    if video is None:
+        raise InputError("No video: pass VIDEO or --session with a video path.")
+    if not Path(video).exists():
+        raise InputError(f"{video}: no such file or folder.")
+    roi = read_roi_json(args.roi) if args.roi else None
+
+    grid = session.grid
+    if args.spacing_um is not None:
+        if args.rows is not None or args.cols is not None:
+            raise InputError("Give either --rows/--cols or --spacing-um, not both.")
+        grid = grid.replace(spacing_um=args.spacing_um, rows=None, cols=None)
+    elif args.rows is not None or args.cols is not None:
+        grid = grid.replace(rows=args.rows if args.rows is not None else grid.rows or 5,
+                            cols=args.cols if args.cols is not None else grid.cols or 20, spacing_um=None)
+    if args.inset is not None:
+        grid = grid.replace(inset_px=args.inset)
+    if args.rows is not None or args.cols is not None or args.spacing_um is not None:
+        session.particles = None  # a new grid replaces edited particles
+
+    pp = session.pillars if session.pillars is not None else PillarParams()
+    if args.pillars:
+        pts = read_pillars_json(args.pillars)
+        pp = pp.replace(left=pts["left"], right=pts["right"])
+    elif args.pillar_mask:
+        try:
+            import tifffile
+
+            labels = tifffile.imread(args.pillar_mask)
+        except Exception as exc:  # noqa: BLE001 - any reader failure is a user input problem
+            raise InputError(f"{args.pillar_mask}: cannot read the pillar label image ({exc}).") from exc
+        pts, radius = pillar_points_from_mask(labels)
+        pp = pp.replace(left=pts["left"], right=pts["right"], radius_px=radius)
+    if args.pillar_stiffness is not None:
+        pp = pp.replace(stiffness_uN_per_um=args.pillar_stiffness)
+    if args.pillar_method is not None:
+        pp = pp.replace(method=args.pillar_method)
+
+    fp = session.flow
+    changes = {}
+    if args.method is not None:
+        changes["method"] = args.method
+    if args.mode is not None:
+        changes["mode"] = args.mode
+    if args.reference_frame is not None:
+        changes["reference_frame"] = args.reference_frame
+    if changes:
+        fp = FlowParams.from_dict({**fp.to_dict(), **changes})
+
+    progress = _Progress(not args.quiet)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            res = run_track(video, session, out_dir=args.out, roi=roi, auto_roi=args.auto_roi,
+                            pillars=pp if pp.left is not None else None, grid=grid, flow=fp,
+                            fps=args.fps, pixel_size_um=args.pixel_size, progress=progress)
+        finally:
+            progress.close()
+    seen = set()
+    for w in caught:
+        msg = str(w.message)
+        if msg not in seen:
+            seen.add(msg)
+            print(f"eht-vp track: warning: {msg}", file=sys.stderr)
+    m = res.summary.get("metrics", {})
+    for key, vals in m.items():
+        rate = vals.get("rate_hz")
+        amp = vals.get("amplitude")
+        if rate is not None or amp is not None:
+            unit = "µN" if key == "force" else "µm"
+            rs = f"{rate:.3f} Hz" if isinstance(rate, (int, float)) and rate == rate else "n/a"
+            am = f"{amp:.4g} {unit}" if isinstance(amp, (int, float)) and amp == amp else "n/a"
+            print(f"{key}: {vals.get('n_beats', 0)} beats, rate {rs}, mean amplitude {am}", file=sys.stderr)
+    print(str(res.path))
+    return 0
