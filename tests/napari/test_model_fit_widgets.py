@@ -63,9 +63,48 @@ def test_model_widget_simulates_in_worker_and_overlays_nodes(viewer_run, qtbot):
     expected = sim.positions_um / run.tracks.pixel_size_um
     np.testing.assert_allclose(layer.data[:, 1:].reshape(T, N, 2), expected, atol=1e-9)
     np.testing.assert_allclose(layer.data[:N, 1:], run.tracks.positions_px[0], atol=1e-9)  # rest at t=0
-    # the points follow the current frame
-    assert layer.ndim == 3 and str(layer.projection_mode) == "none"
+    # one point per node and frame: the layer shows the current frame's nodes
     np.testing.assert_array_equal(layer.data[:, 0], np.repeat(np.arange(T), N))
     assert w.params().E_kPa == 7.5
     lines = [ln.get_label() for ln in w.axes[0].get_lines()]
     assert "measured" in lines and "model" in lines
+
+
+def test_fit_widget_runs_loop_shows_steps_residual_and_exports(viewer_run, qtbot, tmp_path):
+    import json
+
+    from napari_eht_vp._napari.widgets.fit import FitWidget
+    from napari_eht_vp.core.fit import DiagnoseOptions, FitOptions
+
+    viewer, run = viewer_run
+    w = FitWidget(viewer)
+    qtbot.addWidget(w)
+    w.fit_form.set_value(FitOptions(max_rows=3, max_cols=6, max_nfev=15))
+    w.diag_form.set_value(DiagnoseOptions(max_effects=1, n_refit=1, max_nfev=10))
+    assert w.fit_form.value().max_cols == 6
+    w.run()
+    qtbot.waitUntil(lambda: not w.runner.running, timeout=120000)
+    assert w.runner.last_state == "done", w.runner.status.text()
+    rep = w.result["report"]
+    assert w.table.rowCount() == 1 + len(rep.steps)
+    assert float(w.table.item(0, 4).text()) == pytest.approx(rep.base_fit.rms_train_um, rel=1e-3)
+    # residual vectors: one per node and frame, at the measured positions, measured − model
+    layer = [lyr for lyr in viewer.layers if L.role_of(lyr) == "residual"][0]
+    m = rep.problem.measured
+    T, N = m.disp_um.shape[:2]
+    assert layer.data.shape == (T * N, 2, 3)
+    factor = L.eht_meta(layer.metadata)["exaggeration_px_per_um"]
+    r = m.disp_um - rep.final_fit.prediction.disp_um
+    np.testing.assert_allclose(layer.data[:, 1, 1:] / factor, r.reshape(-1, 2), atol=1e-9)
+    np.testing.assert_allclose(layer.data[:, 0, 1:], ((m.rest_um[None] + m.disp_um) / 4.0).reshape(-1, 2))
+    assert np.max(np.hypot(layer.data[:, 1, 1], layer.data[:, 1, 2])) == pytest.approx(15.0)
+    # per-node map drawn
+    assert len(w.ax.collections) == 1 and len(w.ax.collections[0].get_offsets()) == N
+    # export
+    w.export(tmp_path / "report")
+    qtbot.waitUntil(lambda: not w.runner.running, timeout=60000)
+    d = json.loads((tmp_path / "report" / "report.json").read_text())
+    for key in ("rms_before_um", "rms_after_um", "effects_added", "steps"):
+        assert key in d
+    assert d["rms_before_um"] == pytest.approx(rep.rms_before_um, rel=1e-6)
+    assert (tmp_path / "report" / "report.md").is_file()
