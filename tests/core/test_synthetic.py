@@ -224,7 +224,7 @@ def test_global_drift_moves_background():
     src = AnalyticContraction(p, peak_displacement_px=0.0, drift_px_per_s=(0.05, -0.08))
     rec = generate(p, src)
     np.testing.assert_allclose(rec.truth.global_shift_px[10], [0.05, -0.08])
-    bg = (slice(2, 40), slice(100, 200))  # background above the tissue
+    bg = (slice(2, 28), slice(100, 200))  # background above the tissue
     assert not p.tissue_mask()[bg].any()
     got = _phase_shift(rec.frames[0][bg], rec.frames[10][bg])
     np.testing.assert_allclose(got, [0.05, -0.08], atol=0.01)

@@ -85,6 +85,17 @@ def _smoothstep(d, width):
     return 0.5 * (1.0 + np.tanh(np.asarray(d) / max(float(width), 1e-9)))
 
 
+def _soft_range(v, lo=0.02, hi=0.98, softness=0.02):
+    """Smoothly confine intensities to about [lo, hi] (softplus floor and ceiling).
+
+    Keeps rendered frames free of hard clipping (which would make them non-smooth
+    functions of position); values well inside the range are unchanged (< 1e-9 change
+    for v farther than 0.4 from either bound with the default softness 0.02).
+    """
+    v = lo + softness * np.logaddexp(0.0, (np.asarray(v) - lo) / softness)
+    return hi - softness * np.logaddexp(0.0, (hi - v) / softness)
+
+
 def _smootherstep01(x):
     """C² step: 0 for x ≤ 0, 1 for x ≥ 1, 6x⁵ − 15x⁴ + 10x³ between."""
     x = np.clip(x, 0.0, 1.0)
@@ -123,6 +134,7 @@ class SyntheticParams(Params):
     background_level, tissue_level, pillar_level, pillar_ring_level : mean intensities
         (fraction of full scale: 1 = dtype maximum, or 1.0 for float32).
     centre_darkening : extra darkening of the tissue on its centre line (thicker tissue).
+    wrap_darkening : extra darkening of the thick tissue wrapped around the pillars.
     speckle_sigma_px : correlation length (Gaussian σ, px) of the cell-scale speckle.
     speckle_anisotropy : elongation of the speckle along the tissue axis (≥ 1; fibres).
     texture_contrast : std of the tissue speckle (fraction of full scale).
@@ -151,14 +163,15 @@ class SyntheticParams(Params):
     tissue_wrap_px: float | None = None
     edge_softness_px: float = 1.5
     rim_width_px: float = 3.0
-    rim_depth: float = 0.18
+    rim_depth: float = 0.15
     background_level: float = 0.88
     tissue_level: float = 0.50
     pillar_level: float = 0.86
     pillar_ring_level: float = 0.16
     centre_darkening: float = 0.10
+    wrap_darkening: float = 0.22
     speckle_sigma_px: float = 1.6
-    speckle_anisotropy: float = 2.0
+    speckle_anisotropy: float = 2.5
     texture_contrast: float = 0.06
     mottle_sigma_px: float = 8.0
     mottle_contrast: float = 0.035
@@ -187,13 +200,13 @@ class SyntheticParams(Params):
         if self.pillar_radius_px is None:
             self.pillar_radius_px = 28.0 * scale
         if self.pillar_ring_px is None:
-            self.pillar_ring_px = 0.18 * float(self.pillar_radius_px)
+            self.pillar_ring_px = 0.13 * float(self.pillar_radius_px)
         if self.tissue_width_px is None:
             self.tissue_width_px = 64.0 * scale
         if self.tissue_end_width_px is None:
-            self.tissue_end_width_px = 2.0 * (float(self.pillar_radius_px) + 18.0 * scale)
+            self.tissue_end_width_px = 2.0 * float(self.tissue_width_px)
         if self.tissue_wrap_px is None:
-            self.tissue_wrap_px = 13.0 * scale
+            self.tissue_wrap_px = 0.45 * float(self.pillar_radius_px)
         for name in ("pillar_radius_px", "pillar_ring_px", "tissue_width_px", "tissue_end_width_px",
                      "tissue_wrap_px", "edge_softness_px", "rim_width_px", "speckle_sigma_px",
                      "mottle_sigma_px"):
@@ -270,7 +283,7 @@ class SyntheticParams(Params):
         """Half width (px) of the tissue strip at axial position ``s`` (narrow centre, flared ends)."""
         L = 0.5 * self.pillar_gap_px
         q = np.clip(np.abs(np.asarray(s_px, float)) / L, 0.0, 1.0)
-        return 0.5 * self.tissue_width_px + 0.5 * (self.tissue_end_width_px - self.tissue_width_px) * q**3
+        return 0.5 * self.tissue_width_px + 0.5 * (self.tissue_end_width_px - self.tissue_width_px) * q**2.5
 
     def tissue_signed_distance_px(self, y_px, x_px):
         """Approximate signed distance (px) to the tissue outline in reference coordinates.
@@ -281,14 +294,16 @@ class SyntheticParams(Params):
         """
         s, n = self.axial_coords(y_px, x_px)
         L = 0.5 * self.pillar_gap_px
-        d_strip = self.half_width_px(s) - np.abs(n)
-        d_strip = _smin(d_strip, L - np.abs(s), 4.0)
         R = self.pillar_radius_px + self.tissue_wrap_px
+        d_strip = self.half_width_px(s) - np.abs(n)
+        # strip ends at the pillar centres, with corners rounded on the scale of the flare
+        k_end = max(0.5 * self.tissue_end_width_px - R, 4.0)
+        d_strip = _smin(d_strip, L + 0.25 * R - np.abs(s), k_end)
         y = np.asarray(y_px, float)
         x = np.asarray(x_px, float)
         d = d_strip
         for cy, cx in (self.pillar_left_yx, self.pillar_right_yx):
-            d = _smax(d, R - np.hypot(y - cy, x - cx), 6.0)
+            d = _smax(d, R - np.hypot(y - cy, x - cx), 0.5 * k_end)
         return d
 
     def tissue_mask(self) -> np.ndarray:
@@ -786,7 +801,14 @@ class _Scene:
             hw = p.half_width_px(s)
             thick = np.clip(1.0 - (n / np.maximum(hw, 1.0)) ** 2, 0.0, 1.0)
             rim = p.rim_depth * np.exp(-0.5 * ((dm - 1.2 * p.rim_width_px) / p.rim_width_px) ** 2)
-            val[m] = p.tissue_level - p.centre_darkening * thick - rim + self.tissue_tex(ym, xm)
+            wrap = np.zeros_like(dm)
+            R = p.pillar_radius_px + p.tissue_wrap_px
+            for cy, cx in (p.pillar_left_yx, p.pillar_right_yx):
+                r = np.hypot(ym - cy, xm - cx)
+                wrap = np.maximum(wrap, 1.0 - _smoothstep(r - R - 0.3 * p.tissue_wrap_px, 0.4 * p.tissue_wrap_px))
+            val[m] = (p.tissue_level - p.centre_darkening * thick * (1 - wrap) - p.wrap_darkening * wrap
+                      - rim * (1 - 0.5 * wrap)
+                      + self.tissue_tex(ym, xm))
         return val, alpha
 
     def pillar(self, k: int, y, x):
@@ -858,7 +880,7 @@ def render_frame(scene: _Scene, source: DisplacementSource, t_s: float, stats: d
         img[y0:y1, x0:x1] = sub * (1 - pa) + pv * pa
     if stats is not None:
         stats["iterations"] = max(stats.get("iterations", 0), n_it)
-    return img
+    return _soft_range(img)
 
 
 # ----------------------------------------------------------------------------------------
