@@ -9,7 +9,8 @@ base (``params.time_s``) with the given :class:`ModelParams` and effects, and it
 displacements are turned into a dense field:
 
 * inside the node grid: bicubic interpolating spline (``RectBivariateSpline``, exact at the
-  nodes) on the rest coordinates (axial ``s``, transverse ``n``), per frame;
+  nodes) on the rest coordinates (axial ``s``, transverse ``n``), evaluated once per frame on a
+  fine regular grid (≤ 0.5 px, containing the nodes) and looked up bilinearly;
 * beyond the first/last row: constant extrapolation across the tissue edge;
 * between the end columns and the pillar edge: a C¹ blend from the end-column motion to the
   rigid pillar-top motion, so tissue touching a pillar moves with it; tissue wrapped around a
@@ -25,7 +26,8 @@ requires). Ground truth: :attr:`sim_result` (a :class:`SimResult`), :attr:`netwo
 from __future__ import annotations
 
 import numpy as np
-from scipy.interpolate import RectBivariateSpline
+from scipy.interpolate import RectBivariateSpline, make_interp_spline
+from scipy.ndimage import map_coordinates
 
 from ..errors import InputError
 from .integrate import simulate
@@ -94,7 +96,17 @@ class NetworkSource:
         self._node_disp_px = res.mechanical_displacement_um / px  # (T, N, 2)
         self._pillar_px = res.mechanical_pillar_displacement_um / px  # (T, 2, 2)
         self._drift_px = res.drift_um / px  # (T, 2)
-        self._splines: dict[int, tuple] = {}
+        # fine evaluation grid (uniform, contains the nodes): ≤ 0.5 px spacing
+        ms = int(np.ceil((self._s[1] - self._s[0]) / 0.5)) if cols > 1 else 1
+        self._s_fine = np.linspace(self._s[0], self._s[-1], (cols - 1) * ms + 1)
+        self._ds_fine = (self._s[-1] - self._s[0]) / ((cols - 1) * ms)
+        if rows > 1:
+            mn = int(np.ceil((self._n[1] - self._n[0]) / 0.5))
+            self._n_fine = np.linspace(self._n[0], self._n[-1], (rows - 1) * mn + 1)
+            self._dn_fine = (self._n[-1] - self._n[0]) / ((rows - 1) * mn)
+        else:
+            self._n_fine, self._dn_fine = self._n.copy(), 1.0
+        self._grids: dict[int, np.ndarray] = {}
 
     # ------------------------------------------------------------------ time interpolation
     def _frame_weights(self, t_s: float):
@@ -113,31 +125,36 @@ class NetworkSource:
             return k + 1, k + 1, 0.0
         return k, k + 1, float(w)
 
-    def _spline(self, k: int):
-        sp = self._splines.get(k)
-        if sp is None:
-            d = self._node_disp_px[k].reshape(self.rows, self.cols, 2)
-            kx = min(3, self.rows - 1)
-            ky = min(3, self.cols - 1)
-            if self.rows == 1:  # a single row: 1-D interpolation along the axis, constant across
-                from scipy.interpolate import make_interp_spline
-
-                sp = tuple(make_interp_spline(self._s, d[0, :, i], k=min(3, self.cols - 1)) for i in range(2))
-            else:
-                sp = tuple(RectBivariateSpline(self._n, self._s, d[..., i], kx=kx, ky=ky, s=0) for i in range(2))
-            if len(self._splines) > 64:
-                self._splines.clear()
-            self._splines[k] = sp
-        return sp
+    def _fine_grid(self, k: int) -> np.ndarray:
+        """(2, n_fine, s_fine) displacement of frame k on a fine regular grid (≤ 0.5 px) that
+        contains every node: the bicubic interpolating spline evaluated once per frame, so a
+        query costs a bilinear lookup (error ≪ 1e-3 px for the smooth field)."""
+        g = self._grids.get(k)
+        if g is not None:
+            return g
+        d = self._node_disp_px[k].reshape(self.rows, self.cols, 2)
+        if self.rows == 1:  # a single row: 1-D interpolation along the axis, constant across
+            g = np.stack([make_interp_spline(self._s, d[0, :, i], k=min(3, self.cols - 1))(self._s_fine)[None, :]
+                          for i in range(2)])
+        else:
+            kx, ky = min(3, self.rows - 1), min(3, self.cols - 1)
+            g = np.stack([RectBivariateSpline(self._n, self._s, d[..., i], kx=kx, ky=ky, s=0)(self._n_fine, self._s_fine)
+                          for i in range(2)])
+        if len(self._grids) >= 4:
+            self._grids.pop(next(iter(self._grids)))
+        self._grids[k] = g
+        return g
 
     def _field_at_frame(self, k: int, s, n):
-        sp = self._spline(k)
-        sc = np.clip(s, self._s[0], self._s[-1])
-        nc = np.clip(n, self._n[0], self._n[-1])
+        g = self._fine_grid(k)
+        fs = (np.clip(s, self._s[0], self._s[-1]) - self._s[0]) / self._ds_fine
         if self.rows == 1:
-            uy, ux = sp[0](sc), sp[1](sc)
+            fn = np.zeros_like(fs)
         else:
-            uy, ux = sp[0].ev(nc, sc), sp[1].ev(nc, sc)
+            fn = (np.clip(n, self._n[0], self._n[-1]) - self._n[0]) / self._dn_fine
+        coords = np.stack([fn.ravel(), fs.ravel()])
+        uy = map_coordinates(g[0], coords, order=1, mode="nearest").reshape(fs.shape)
+        ux = map_coordinates(g[1], coords, order=1, mode="nearest").reshape(fs.shape)
         # blend into the rigid pillar motion between the end columns and the pillar edges
         span = max(self._s_edge - self._s[-1], 1e-9)
         wl = _smoothstep((self._s[0] - s) / span)
