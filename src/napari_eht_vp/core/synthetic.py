@@ -102,6 +102,75 @@ def _smootherstep01(x):
     return x * x * x * (x * (6.0 * x - 15.0) + 10.0)
 
 
+@numba.njit(cache=True)
+def _tissue_kernel(y, x, c):  # pragma: no cover - compiled
+    """Tissue layer in reference coordinates: signed distance to the outline (px), alpha
+    (soft edge) and the shading without the random texture.
+
+    Outline: smooth union of the bone-shaped strip (half width w(s) = w_c + Δw·q^2.5,
+    q = |s|/L, ended near the pillar centres by a smooth minimum with corners rounded on
+    the flare scale) and a disc of radius R = pillar radius + wrap around each pillar.
+    Shading: tissue level − centre darkening · (1 − (n/w)²) away from the pillars − wrap
+    darkening near the pillars − a Gaussian dark rim just inside the outline.
+    """
+    cy0, cx0, ay, ax, qy, qx, L, R = c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]
+    wc, dw, kend = c[8], c[9], c[10]
+    ly, lx, ry, rx = c[11], c[12], c[13], c[14]
+    edge, rim_depth, rim_w, level, cdark, wdark, wrap_px = c[15], c[16], c[17], c[18], c[19], c[20], c[21]
+    n = y.size
+    d_out = np.empty(n)
+    a_out = np.empty(n)
+    v_out = np.empty(n)
+    kdisc = 0.5 * kend
+    wrap_reach = R + 0.3 * wrap_px + 8.0 * 0.4 * wrap_px  # beyond: wrap darkening < 1e-6
+    for i in range(n):
+        yy = y[i] - cy0
+        xx = x[i] - cx0
+        s = yy * ay + xx * ax
+        t = yy * qy + xx * qx
+        q = min(abs(s) / L, 1.0)
+        hw = wc + dw * q * q * np.sqrt(q)
+        a = hw - abs(t)
+        b = L + 0.25 * R - abs(s)
+        d = 0.5 * (a + b - np.sqrt((a - b) ** 2 + kend * kend))  # smooth min
+        rl = np.sqrt((y[i] - ly) ** 2 + (x[i] - lx) ** 2)
+        rr = np.sqrt((y[i] - ry) ** 2 + (x[i] - rx) ** 2)
+        e = R - rl
+        d = 0.5 * (d + e + np.sqrt((d - e) ** 2 + kdisc * kdisc))  # smooth max
+        e = R - rr
+        d = 0.5 * (d + e + np.sqrt((d - e) ** 2 + kdisc * kdisc))
+        d_out[i] = d
+        if d <= -14.0 * edge:
+            a_out[i] = 0.0
+            v_out[i] = 0.0
+            continue
+        a_out[i] = 1.0 if d >= 14.0 * edge else 0.5 * (1.0 + np.tanh(d / edge))
+        thick = 1.0 - (t / max(hw, 1.0)) ** 2
+        thick = min(max(thick, 0.0), 1.0)
+        wrap = 0.0
+        rmin = min(rl, rr)
+        if rmin < wrap_reach:
+            wrap = 1.0 - 0.5 * (1.0 + np.tanh((rmin - R - 0.3 * wrap_px) / (0.4 * wrap_px)))
+        z = (d - 1.2 * rim_w) / rim_w
+        rim = rim_depth * np.exp(-0.5 * z * z) if abs(z) < 9.0 else 0.0
+        v_out[i] = level - cdark * thick * (1.0 - wrap) - wdark * wrap - rim * (1.0 - 0.5 * wrap)
+    return d_out, a_out, v_out
+
+
+@numba.njit(cache=True)
+def _soft_range_kernel(v, lo, hi, softness):  # pragma: no cover - compiled
+    out = np.empty_like(v)
+    for i in range(v.size):
+        if lo + 20.0 * softness < v[i] < hi - 20.0 * softness:  # change < 1e-9 · softness
+            out[i] = v[i]
+            continue
+        z = (v[i] - lo) / softness
+        w = lo + softness * (z + np.log1p(np.exp(-z)) if z > 0 else np.log1p(np.exp(z)))
+        z = (hi - w) / softness
+        out[i] = hi - softness * (z + np.log1p(np.exp(-z)) if z > 0 else np.log1p(np.exp(z)))
+    return out
+
+
 # ----------------------------------------------------------------------------------------
 # parameters and geometry
 # ----------------------------------------------------------------------------------------
@@ -292,19 +361,27 @@ class SyntheticParams(Params):
         maximum) of the bone-shaped strip between the pillar centres and the rings of tissue
         wrapped around each pillar (radius ``pillar_radius_px + tissue_wrap_px``).
         """
-        s, n = self.axial_coords(y_px, x_px)
-        L = 0.5 * self.pillar_gap_px
-        R = self.pillar_radius_px + self.tissue_wrap_px
-        d_strip = self.half_width_px(s) - np.abs(n)
-        # strip ends at the pillar centres, with corners rounded on the scale of the flare
-        k_end = max(0.5 * self.tissue_end_width_px - R, 4.0)
-        d_strip = _smin(d_strip, L + 0.25 * R - np.abs(s), k_end)
-        y = np.asarray(y_px, float)
-        x = np.asarray(x_px, float)
-        d = d_strip
-        for cy, cx in (self.pillar_left_yx, self.pillar_right_yx):
-            d = _smax(d, R - np.hypot(y - cy, x - cx), 0.5 * k_end)
+        d, _, _ = self._tissue_layer(y_px, x_px)
         return d
+
+    def _shape_constants(self) -> np.ndarray:
+        """Packed geometry/shading constants of the tissue-layer kernel."""
+        R = self.pillar_radius_px + self.tissue_wrap_px
+        return np.array([
+            *self.centre_yx, *self.axis_yx, *self.perp_yx, 0.5 * self.pillar_gap_px, R,
+            0.5 * self.tissue_width_px, 0.5 * (self.tissue_end_width_px - self.tissue_width_px),
+            max(0.5 * self.tissue_end_width_px - R, 4.0),
+            *self.pillar_left_yx, *self.pillar_right_yx, self.edge_softness_px, self.rim_depth,
+            self.rim_width_px, self.tissue_level, self.centre_darkening, self.wrap_darkening, self.tissue_wrap_px,
+        ], float)
+
+    def _tissue_layer(self, y_px, x_px):
+        """(signed distance px, alpha, shading without texture) of the tissue at reference positions."""
+        y, x = np.broadcast_arrays(np.asarray(y_px, float), np.asarray(x_px, float))
+        shape = y.shape
+        d, a, v = _tissue_kernel(np.ascontiguousarray(y).ravel(), np.ascontiguousarray(x).ravel(),
+                                 self._shape_constants())
+        return d.reshape(shape), a.reshape(shape), v.reshape(shape)
 
     def tissue_mask(self) -> np.ndarray:
         """Bool (Y, X): visible tissue at rest (inside the outline, outside the pillar tops)."""
@@ -789,26 +866,11 @@ class _Scene:
         The value is only evaluated where alpha > 1e-12 (elsewhere it is 0 and unused).
         """
         p = self.p
-        y = np.asarray(y, float)
-        x = np.asarray(x, float)
-        d = p.tissue_signed_distance_px(y, x)
-        alpha = _smoothstep(d, p.edge_softness_px)
-        val = np.zeros_like(alpha)
+        y, x = np.broadcast_arrays(np.asarray(y, float), np.asarray(x, float))
+        d, alpha, val = p._tissue_layer(y, x)
         m = d > -14.0 * p.edge_softness_px  # tanh(-14) ⇒ alpha < 1e-12 outside
         if np.any(m):
-            ym, xm, dm = y[m], x[m], d[m]
-            s, n = p.axial_coords(ym, xm)
-            hw = p.half_width_px(s)
-            thick = np.clip(1.0 - (n / np.maximum(hw, 1.0)) ** 2, 0.0, 1.0)
-            rim = p.rim_depth * np.exp(-0.5 * ((dm - 1.2 * p.rim_width_px) / p.rim_width_px) ** 2)
-            wrap = np.zeros_like(dm)
-            R = p.pillar_radius_px + p.tissue_wrap_px
-            for cy, cx in (p.pillar_left_yx, p.pillar_right_yx):
-                r = np.hypot(ym - cy, xm - cx)
-                wrap = np.maximum(wrap, 1.0 - _smoothstep(r - R - 0.3 * p.tissue_wrap_px, 0.4 * p.tissue_wrap_px))
-            val[m] = (p.tissue_level - p.centre_darkening * thick * (1 - wrap) - p.wrap_darkening * wrap
-                      - rim * (1 - 0.5 * wrap)
-                      + self.tissue_tex(ym, xm))
+            val[m] += self.tissue_tex(y[m], x[m])
         return val, alpha
 
     def pillar(self, k: int, y, x):
@@ -880,7 +942,7 @@ def render_frame(scene: _Scene, source: DisplacementSource, t_s: float, stats: d
         img[y0:y1, x0:x1] = sub * (1 - pa) + pv * pa
     if stats is not None:
         stats["iterations"] = max(stats.get("iterations", 0), n_it)
-    return _soft_range(img)
+    return _soft_range_kernel(img.ravel(), 0.02, 0.98, 0.02).reshape(img.shape)
 
 
 # ----------------------------------------------------------------------------------------
