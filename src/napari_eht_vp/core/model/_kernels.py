@@ -204,6 +204,9 @@ def implicit_run(steps, act, active_idx, d0, ei, ej, L0, EA, beta, c, gamma, kpi
     delta = np.zeros((M, 2))
     U = state_U.copy()
     Up = state_Up.copy()
+    Upp = np.zeros_like(Up)
+    n_hist = 0  # number of previous states available (0, 1, 2)
+    h_pp = 1.0
     Z = np.zeros((M, 2))
     V = np.zeros((M, 2))
     have_prev = False
@@ -236,7 +239,18 @@ def implicit_run(steps, act, active_idx, d0, ei, ej, L0, EA, beta, c, gamma, kpi
         for m in range(M):
             for k in range(2):
                 Z[m, k] = a * U[m, k] - bb * Up[m, k]
-                Unew[m, k] = U[m, k] + (w * (U[m, k] - Up[m, k]) if have_prev else 0.0)
+                if n_hist >= 2:
+                    # quadratic extrapolation through t_{n-2}, t_{n-1}, t_n (Lagrange, variable steps)
+                    tq = h_prev + h  # t_{n+1} - t_{n-1}
+                    t3 = h_pp + h_prev + h  # t_{n+1} - t_{n-2}
+                    l0 = tq * t3 / (h_prev * (h_prev + h_pp))
+                    l1 = -h * t3 / (h_prev * h_pp)
+                    l2 = h * tq / ((h_prev + h_pp) * h_pp)
+                    Unew[m, k] = l0 * U[m, k] + l1 * Up[m, k] + l2 * Upp[m, k]
+                elif have_prev:
+                    Unew[m, k] = U[m, k] + w * (U[m, k] - Up[m, k])
+                else:
+                    Unew[m, k] = U[m, k]
         refreshed = False
         prev = np.inf
         converged = False
@@ -304,9 +318,12 @@ def implicit_run(steps, act, active_idx, d0, ei, ej, L0, EA, beta, c, gamma, kpi
         for m in range(M):
             for k in range(2):
                 V[m, k] = (Unew[m, k] - Z[m, k]) / hc
+        Upp[:] = Up
         Up[:] = U
         U[:] = Unew
+        n_hist = min(n_hist + 1, 2) if have_prev else 1
         have_prev = True
+        h_pp = h_prev
         h_prev = h
         if is_out[s + 1]:
             U_out[slot[s + 1]] = U
