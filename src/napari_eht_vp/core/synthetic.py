@@ -238,7 +238,7 @@ class SyntheticParams(Params):
     pillar_level: float = 0.86
     pillar_ring_level: float = 0.16
     centre_darkening: float = 0.10
-    wrap_darkening: float = 0.22
+    wrap_darkening: float = 0.28
     speckle_sigma_px: float = 1.6
     speckle_anisotropy: float = 2.5
     texture_contrast: float = 0.06
@@ -477,12 +477,26 @@ class DisplacementSource(Protocol):
         ...
 
 
+#: half width (fraction of L) of the C¹ saturation of the axial displacement at the pillars
+_SAT_H = 0.15
+
+
+def _sat(z, h):
+    """C¹ saturation: z for |z| ≤ 1 − h, ±1 for |z| ≥ 1 + h, quadratic blend between."""
+    z = np.asarray(z, float)
+    a = np.abs(z)
+    mid = 1.0 - (1.0 + h - a) ** 2 / (4.0 * h)
+    out = np.where(a <= 1.0 - h, a, np.where(a >= 1.0 + h, 1.0, mid))
+    return np.sign(z) * out
+
+
 @numba.njit(cache=True, fastmath=False)
 def _analytic_displacement(y, x, c):  # pragma: no cover - compiled
     """Fused kernel of AnalyticContraction.displacement_px (see its docstring for the model)."""
     cy0, cx0, ay, ax, qy, qx, eps, tr = c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]
     ly, lx, ry, rx, r0, aw = c[8], c[9], c[10], c[11], c[12], c[13]
     dly, dlx, dry, drx = c[14], c[15], c[16], c[17]
+    L, h = c[18], c[19]
     n = y.size
     uy = np.empty(n)
     ux = np.empty(n)
@@ -491,7 +505,14 @@ def _analytic_displacement(y, x, c):  # pragma: no cover - compiled
         xx = x[i] - cx0
         s = yy * ay + xx * ax
         t = yy * qy + xx * qx
-        us = -eps * s
+        z = abs(s) / L
+        if z <= 1.0 - h:
+            sat = z
+        elif z >= 1.0 + h:
+            sat = 1.0
+        else:
+            sat = 1.0 - (1.0 + h - z) ** 2 / (4.0 * h)
+        us = -eps * L * (sat if s >= 0 else -sat)
         un = -tr * eps * t
         vy = us * ay + un * qy
         vx = us * ax + un * qx
@@ -520,12 +541,14 @@ class AnalyticContraction:
     For a reference point at axial coordinate ``s`` (px from the midpoint of the pillars,
     along the axis) and transverse coordinate ``n`` (px, along ``perp_yx``):
 
-        u_lin(s, n, t) = −ε(t) · s · axis − transverse_ratio · ε(t) · n · perp,
-        ε(t) = peak_displacement_px / L · a(t),    L = half the pillar distance (px),
+        u_lin(s, n, t) = −ε(t) · L · sat(s / L) · axis − transverse_ratio · ε(t) · n · perp,
+        ε(t) = peak_displacement_px / (L · sat(1)) · a(t),    L = half the pillar distance (px),
 
-    with ``a(t)`` the twitch normalised to peak 1 (``twitch.tension_kPa / twitch.peak_kPa``).
-    So each pillar moves ``peak_displacement_px`` inward at the peak and the displacement
-    grows linearly from the centre to the ends. Around each pillar top the tissue is
+    with ``a(t)`` the twitch normalised to peak 1 (``twitch.tension_kPa / twitch.peak_kPa``)
+    and ``sat`` a C¹ saturation (identity for |s| ≤ 0.85 L, constant beyond 1.15 L: tissue
+    beyond the pillars does not move more than the pillars). So each pillar moves
+    ``peak_displacement_px`` inward at the peak and the axial displacement grows linearly
+    from the centre towards the pillars. Around each pillar top the tissue is
     anchored to the pillar: ``u = u_lin + χ_k (d_k − u_lin)``, where ``χ_k = 1`` inside the
     pillar disc and falls smoothly (C²) to 0 over ``anchor_width_px`` beyond its edge, and
     ``d_k = u_lin(pillar centre)`` is the rigid pillar displacement. ``drift_px_per_s``
@@ -586,14 +609,14 @@ class AnalyticContraction:
         return np.asarray(self.twitch.tension_kPa(t), float) / self._peak_norm
 
     def strain(self, t_s) -> np.ndarray:
-        """Axial shortening strain ε(t) (dimensionless, positive = shorter)."""
-        return self.peak_displacement_px / self._L * self.activation(t_s)
+        """Axial shortening strain ε(t) between the pillars (dimensionless, positive = shorter)."""
+        return self.peak_displacement_px / (self._L * _sat(1.0, _SAT_H)) * self.activation(t_s)
 
     def _u_lin(self, y, x, eps):
         p = self.params
         s, n = p.axial_coords(y, x)
         a, q = p.axis_yx, p.perp_yx
-        us = -eps * s
+        us = -eps * self._L * _sat(np.asarray(s) / self._L, _SAT_H)
         un = -self.transverse_ratio * eps * n
         return us * a[0] + un * q[0], us * a[1] + un * q[1]
 
@@ -608,7 +631,7 @@ class AnalyticContraction:
         d = self._pillar_disp(eps)
         consts = np.array([*p.centre_yx, *p.axis_yx, *p.perp_yx, eps, self.transverse_ratio,
                            *p.pillar_left_yx, *p.pillar_right_yx, p.pillar_radius_px, self.anchor_width_px,
-                           *d.ravel()], float)
+                           *d.ravel(), self._L, _SAT_H], float)
         uy, ux = _analytic_displacement(np.ascontiguousarray(y).ravel(), np.ascontiguousarray(x).ravel(), consts)
         return uy.reshape(y.shape), ux.reshape(y.shape)
 
