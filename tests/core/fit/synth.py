@@ -31,11 +31,13 @@ def make_run(effects=None, seed=0, rows=9, cols=29, length_um=600.0, width_um=16
     sim = simulate(net, params, t)
     tracks = sim.to_tracks(PIXEL_UM, fps)
     noise_px = rng.normal(0.0, sd_um / PIXEL_UM, tracks.positions_px.shape)
+    noise_px[0] = 0.0  # VPs are seeded at their reference-frame positions: no error there
     tracks.positions_px = tracks.positions_px + noise_px
     f = sim.to_force()
     amp = float(np.max(np.abs(sim.force_uN)))
     dl = f.deflection_left_um + rng.normal(0.0, force_rel * amp / k, t.size)
     dr = f.deflection_right_um + rng.normal(0.0, force_rel * amp / k, t.size)
+    dl, dr = dl - dl[0], dr - dr[0]
     force = ForceTrace(time_s=t, deflection_left_um=dl, deflection_right_um=dr,
                        stiffness_left_uN_per_um=k, stiffness_right_uN_per_um=k)
     pillars = {"left": [list(net.pillar_left_um / PIXEL_UM)], "right": [list(net.pillar_right_um / PIXEL_UM)]}

@@ -166,7 +166,7 @@ def _interior(x, lb, ub):
 
 
 def least_squares_fit(problem: FitProblem, free: Sequence[FreeParam], start: dict,
-                      max_nfev: int = 60, ftol: float = 1e-6, xtol: float = 1e-6) -> FitResult:
+                      max_nfev: int = 60, ftol: float = 1e-5, xtol: float = 1e-5) -> FitResult:
     """Fit ``free`` parameters of ``problem`` from ``start`` (a complete values dict).
 
     ``max_nfev`` bounds the number of trust-region iterations (each costs 1 + p model runs).
@@ -398,7 +398,12 @@ def build_problem(run: RunData, options: FitOptions | None = None, model=None) -
                 f"{run.path}: summary.json has no pillar positions ('pillars': {{left, right}}); "
                 "the model needs them to attach the tissue. Re-run 'eht-vp track' with pillar points."
             )
-        network = Network.from_tracks(run.tracks.subset(idx), pillars)
+        sub = run.tracks.subset(idx)
+        # subsampled grids keep every k-th row/column: renumber them 0, 1, 2, … so that the
+        # network connects neighbouring kept rows/columns (holes would mean missing elements)
+        sub.row = np.searchsorted(np.unique(sub.row), sub.row)
+        sub.col = np.searchsorted(np.unique(sub.col), sub.col)
+        network = Network.from_tracks(sub, pillars)
         model = NetworkModel(network, m.time_s, m.reference_frame)
     return make_problem(m, model, opt.heldout)
 
