@@ -87,7 +87,9 @@ def test_fit_widget_runs_loop_shows_steps_residual_and_exports(viewer_run, qtbot
     assert w.runner.last_state == "done", w.runner.status.text()
     rep = w.result["report"]
     assert w.table.rowCount() == 1 + len(rep.steps)
-    assert float(w.table.item(0, 4).text()) == pytest.approx(rep.base_fit.rms_train_um, rel=1e-3)
+    assert float(w.table.item(0, 2).text()) == pytest.approx(rep.base_fit.rms_train_um, rel=1e-3)
+    last = w.table.item(w.table.rowCount() - 1, 2).text()
+    assert last.endswith(f"{rep.final_fit.rms_train_um:.4g}")
     # residual vectors: one per node and frame, at the measured positions, measured − model
     layer = [lyr for lyr in viewer.layers if L.role_of(lyr) == "residual"][0]
     m = rep.problem.measured
@@ -97,7 +99,7 @@ def test_fit_widget_runs_loop_shows_steps_residual_and_exports(viewer_run, qtbot
     r = m.disp_um - rep.final_fit.prediction.disp_um
     np.testing.assert_allclose(layer.data[:, 1, 1:] / factor, r.reshape(-1, 2), atol=1e-9)
     np.testing.assert_allclose(layer.data[:, 0, 1:], ((m.rest_um[None] + m.disp_um) / 4.0).reshape(-1, 2))
-    assert np.max(np.hypot(layer.data[:, 1, 1], layer.data[:, 1, 2])) == pytest.approx(15.0)
+    assert np.percentile(np.hypot(layer.data[:, 1, 1], layer.data[:, 1, 2]), 99) == pytest.approx(12.0)
     # per-node map drawn
     assert len(w.ax.collections) == 1 and len(w.ax.collections[0].get_offsets()) == N
     # export

@@ -247,7 +247,7 @@ def tracks_layer_data(tracks: Tracks, name: str = "VP tracks", role: str = "trac
     )
     kwargs = {
         "name": name, "features": features, "color_by": "disp_um", "colormap": colormap,
-        "tail_length": 10, "tail_width": 2, "head_length": 0,
+        "tail_length": int(min(max(tracks.n_frames, 1), 300)), "tail_width": 3, "head_length": 0,
         "scale": spatial_scale(tracks.pixel_size_um, 3), "metadata": meta,
     }
     return data, kwargs, "tracks"

@@ -46,7 +46,7 @@ class LayerPicker(QComboBox):
         self.role = role
         self.allow_none = allow_none
         self.setSizeAdjustPolicy(QComboBox.SizeAdjustPolicy.AdjustToMinimumContentsLengthWithIcon)
-        self.setMinimumContentsLength(12)
+        self.setMinimumContentsLength(8)
         self.setSizePolicy(QSizePolicy.Policy.Expanding, QSizePolicy.Policy.Fixed)
         ev = viewer.layers.events
         ev.inserted.connect(self._on_layers_changed)
@@ -532,6 +532,21 @@ class WorkflowWidget(QWidget):
             napari_viewer.layers.events  # noqa: B018 - viewer sanity
         except AttributeError as exc:  # pragma: no cover
             raise TypeError("the widget needs a napari Viewer") from exc
+
+    def set_body(self, body: QWidget):
+        """Put the widget's content in a vertical scroll area that never scrolls sideways:
+        the content follows the dock's width."""
+        from qtpy.QtWidgets import QScrollArea
+
+        scroll = QScrollArea()
+        scroll.setWidgetResizable(True)
+        scroll.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
+        scroll.setFrameShape(QScrollArea.Shape.NoFrame)
+        scroll.setWidget(body)
+        outer = QVBoxLayout(self)
+        outer.setContentsMargins(0, 0, 0, 0)
+        outer.addWidget(scroll)
+        self.scroll = scroll
 
     def add_runner(self) -> TaskRunner:
         r = TaskRunner()

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 from qtpy.QtWidgets import (
-    QAbstractItemView, QFileDialog, QFormLayout, QHeaderView, QLabel, QPushButton, QScrollArea,
+    QAbstractItemView, QFileDialog, QFormLayout, QHeaderView, QLabel, QPushButton,
     QTableWidget, QTableWidgetItem, QVBoxLayout, QWidget,
 )
 
@@ -30,8 +30,8 @@ from .. import _layers as L
 from ._common import LayerPicker, ParamsForm, WorkflowWidget, section_label
 from .plots import style_axes_dark
 
-#: the longest residual arrow is drawn this long (px) on screen
-RESIDUAL_ARROW_PX = 15.0
+#: residual arrows are exaggerated so that the 99th percentile of their lengths is this long (px)
+RESIDUAL_ARROW_PX = 12.0
 
 
 def loop_task(run, fit_options, diagnose_options, progress=None):
@@ -60,8 +60,8 @@ def residual_vectors_data(res: dict, arrow_px: float = RESIDUAL_ARROW_PX):
     pos = res["positions_px"]
     T, N, _ = r.shape
     mag = np.hypot(r[..., 0], r[..., 1])
-    peak = float(np.max(mag)) if mag.size else 0.0
-    factor = arrow_px / peak if peak > 0 else 1.0  # px of arrow per µm of residual
+    ref = float(np.percentile(mag, 99)) if mag.size else 0.0
+    factor = arrow_px / ref if ref > 0 else 1.0  # px of arrow per µm of residual
     vec = np.zeros((T * N, 2, 3))
     vec[:, 0, 0] = np.repeat(np.arange(T), N)
     vec[:, 0, 1:] = pos.reshape(-1, 2)
@@ -96,9 +96,8 @@ def write_report_task(report, out_dir, progress=None):
 class FitWidget(WorkflowWidget):
     """Closed-loop fit and diagnosis with a step table, residual vectors and a residual map."""
 
-    COLUMNS = (("step", "step"), ("effects", "effects before"), ("chosen", "chosen effect"),
-               ("rms_before_um", "RMS before (µm)"), ("rms_after_um", "RMS after (µm)"),
-               ("heldout_before_um", "held-out before (µm)"), ("heldout_after_um", "held-out after (µm)"))
+    COLUMNS = (("step", "step"), ("chosen", "effect added"), ("train", "RMS train (µm)"),
+               ("heldout", "RMS held-out (µm)"))
 
     def __init__(self, napari_viewer, parent=None):
         super().__init__(napari_viewer, parent)
@@ -126,11 +125,13 @@ class FitWidget(WorkflowWidget):
         self.table.setHorizontalHeaderLabels([c[1] for c in self.COLUMNS])
         self.table.setEditTriggers(QAbstractItemView.EditTrigger.NoEditTriggers)
         self.table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.ResizeToContents)
+        self.table.horizontalHeader().setStretchLastSection(True)
+        self.table.verticalHeader().setVisible(False)
         self.table.setMinimumHeight(120)
         from matplotlib.backends.backend_qtagg import FigureCanvasQTAgg
         from matplotlib.figure import Figure
 
-        self.fig = Figure(figsize=(5, 2.4), dpi=90, layout="constrained")
+        self.fig = Figure(figsize=(5, 2.0), dpi=90, layout="constrained")
         self.canvas = FigureCanvasQTAgg(self.fig)
         self.canvas.setMinimumHeight(200)
         self.ax = self.fig.add_subplot(1, 1, 1)
@@ -153,12 +154,7 @@ class FitWidget(WorkflowWidget):
         lay.addWidget(self.canvas)
         lay.addWidget(self.export_button)
         lay.addStretch(1)
-        scroll = QScrollArea()
-        scroll.setWidgetResizable(True)
-        scroll.setWidget(body)
-        outer = QVBoxLayout(self)
-        outer.setContentsMargins(0, 0, 0, 0)
-        outer.addWidget(scroll)
+        self.set_body(body)
         self.setMinimumWidth(360)
         self.result = None
         self.vectors_layer = None
@@ -189,15 +185,22 @@ class FitWidget(WorkflowWidget):
         rows = steps_rows(rep)
         self.table.setRowCount(len(rows))
         for i, row in enumerate(rows):
+            cells = {
+                "step": row["step"], "chosen": row["chosen"],
+                "train": _before_after(row["rms_before_um"], row["rms_after_um"]),
+                "heldout": _before_after(row["heldout_before_um"], row["heldout_after_um"]),
+            }
             for j, (key, _) in enumerate(self.COLUMNS):
-                v = row[key]
-                self.table.setItem(i, j, QTableWidgetItem(_f(v) if isinstance(v, float) else str(v)))
+                item = QTableWidgetItem(str(cells[key]))
+                if key == "chosen":
+                    item.setToolTip(f"effects before this step: {row['effects']}")
+                self.table.setItem(i, j, item)
         # residual vectors on the video
         vec, mag, factor = residual_vectors_data(res)
         px = self._run.tracks.pixel_size_um
         name = f"residual ×{factor:.3g} px/µm"
-        kwargs = dict(features={"residual_um": mag}, edge_color="residual_um", edge_colormap="magma",
-                      edge_width=1.5, length=1.0, scale=L.spatial_scale(px, 3),
+        kwargs = dict(features={"residual_um": mag}, edge_color="residual_um", edge_colormap="autumn",
+                      edge_width=2.0, length=1.0, scale=L.spatial_scale(px, 3),
                       metadata=L.with_meta({}, role="residual", exaggeration_px_per_um=factor, pixel_size_um=px))
         if self.vectors_layer is not None and self.vectors_layer in self.viewer.layers:
             self.vectors_layer.data = vec
@@ -214,7 +217,7 @@ class FitWidget(WorkflowWidget):
         self.fig.clear()
         ax = self.ax = self.fig.add_subplot(1, 1, 1)
         rest = res["rest_px"]
-        sc = ax.scatter(rest[:, 1], rest[:, 0], c=res["per_node_rms_um"], cmap="magma", s=40, edgecolors="none")
+        sc = ax.scatter(rest[:, 1], rest[:, 0], c=res["per_node_rms_um"], cmap="magma", s=70, edgecolors="none")
         ax.set_aspect("equal")
         ax.invert_yaxis()
         ax.set_xlabel("x (px)")
@@ -250,6 +253,13 @@ def _pyplot_interactive() -> bool:
     import matplotlib
 
     return "agg" not in matplotlib.get_backend().lower()
+
+
+def _before_after(before, after) -> str:
+    """'before → after' (µm), or just 'after' for the base fit."""
+    if before is None or not math.isfinite(float(before)):
+        return _f(after)
+    return f"{_f(before)} → {_f(after)}"
 
 
 def _f(v) -> str:

@@ -10,7 +10,7 @@ simulated force and mean parallel displacement are plotted against the measured 
 from __future__ import annotations
 
 import numpy as np
-from qtpy.QtWidgets import QFormLayout, QLabel, QPushButton, QScrollArea, QVBoxLayout, QWidget
+from qtpy.QtWidgets import QFormLayout, QLabel, QPushButton, QVBoxLayout, QWidget
 
 from .. import _layers as L
 from ._common import LayerPicker, ParamsForm, WorkflowWidget, section_label
@@ -97,12 +97,7 @@ class ModelWidget(WorkflowWidget):
         lay.addWidget(self.info)
         lay.addWidget(self.canvas)
         lay.addStretch(1)
-        scroll = QScrollArea()
-        scroll.setWidgetResizable(True)
-        scroll.setWidget(body)
-        outer = QVBoxLayout(self)
-        outer.setContentsMargins(0, 0, 0, 0)
-        outer.addWidget(scroll)
+        self.set_body(body)
         self.setMinimumWidth(340)
         self.result = None
         self.nodes_layer = None
@@ -182,9 +177,10 @@ class ModelWidget(WorkflowWidget):
         par_s = np.median(st.split(st.displacement_um)[0], axis=1)
         ax_d.plot(mt.time_s, par_m, color="#00e5ff", lw=1.2, label="measured (median)")
         ax_d.plot(st.time_s, par_s, color=L.MODEL_COLOR, lw=1.2, ls="--", label="model (median)")
-        ax_d.set_ylabel("∥ displacement (µm)", fontsize=8)
+        ax_d.set_ylabel("∥ disp. (µm)", fontsize=8)
         ax_d.set_xlabel("time (s)")
         for ax in self.axes:
-            ax.legend(fontsize=7, framealpha=0.3, labelcolor="#d0d0d0", facecolor="#262930")
+            ax.legend(fontsize=6.5, loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=2, frameon=False,
+                      labelcolor="#d0d0d0", borderaxespad=0.1)
         style_axes_dark(self.fig, self.axes)
         self.canvas.draw_idle()

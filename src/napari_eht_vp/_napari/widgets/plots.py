@@ -51,10 +51,10 @@ class PlotDock(QWidget):
     def __init__(self, napari_viewer=None, parent=None):
         super().__init__(parent)
         self.viewer = napari_viewer
-        self.fig, self.canvas, self.axes = _qt_figure(3)
+        self.fig, self.canvas, self.axes = _qt_figure(3, height_in=5.5)
         style_axes_dark(self.fig, self.axes)
         self.canvas.setSizePolicy(QSizePolicy.Policy.Expanding, QSizePolicy.Policy.Expanding)
-        self.canvas.setMinimumHeight(320)
+        self.canvas.setMinimumHeight(380)
         self.table = QTableWidget(0, 0)
         self.table.setEditTriggers(QAbstractItemView.EditTrigger.NoEditTriggers)
         self.table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.ResizeToContents)
@@ -150,17 +150,16 @@ class PlotDock(QWidget):
         if self.model_force is not None:
             mt, mf, label = self.model_force
             ax_f.plot(mt, mf, color="#ff00ff", lw=1.2, ls="--", label=label)
-        ax_f.set_title("tissue force" if (self.force is not None and self.force.has_force) else "pillars", fontsize=9)
         # displacements
         disp = tr.displacement_um
         par, perp = tr.split(disp)
         sel = self.selected_index()
-        for ax, comp, name in ((ax_par, par, "∥ displacement (µm)"), (ax_perp, perp, "⊥ displacement (µm)")):
+        for ax, comp, name in ((ax_par, par, "∥ disp. (µm)"), (ax_perp, perp, "⊥ disp. (µm)")):
             lo, med, hi = np.percentile(comp, [10, 50, 90], axis=1)
             ax.fill_between(t, lo, hi, color="#00e5ff", alpha=0.15, lw=0, label="all 10–90 %")
             ax.plot(t, med, color="#00e5ff", lw=1, label="all (median)")
             for j, idx in enumerate(sel[:12]):
-                ax.plot(t, comp[:, idx], lw=1, label=f"#{tr.track_id[idx]}" if j < 6 else None)
+                ax.plot(t, comp[:, idx], lw=1, label=f"#{tr.track_id[idx]}" if j < 5 else None)
             ax.set_ylabel(name, fontsize=8)
         ax_perp.set_xlabel("time (s)")
         for ax in self.axes:
@@ -169,8 +168,9 @@ class PlotDock(QWidget):
                     ax.axvline(x, color="#ffd700", lw=0.7, ls=style, alpha=0.8)
             self._cursor_lines.append(ax.axvline(0.0, color="#ffffff", lw=0.6, alpha=0.6))
         for ax in self.axes:
-            if ax.lines:
-                ax.legend(fontsize=7, loc="upper right", framealpha=0.3, labelcolor="#d0d0d0", facecolor="#262930")
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=6.5, loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=4, frameon=False,
+                          labelcolor="#d0d0d0", borderaxespad=0.1, handlelength=1.2, columnspacing=0.8)
         style_axes_dark(self.fig, self.axes)
         n_sel = len(sel)
         self.caption.setText(

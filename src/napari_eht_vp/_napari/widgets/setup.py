@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from qtpy.QtWidgets import (
     QComboBox, QDoubleSpinBox, QFileDialog, QFormLayout, QHBoxLayout, QLabel, QPushButton,
-    QScrollArea, QVBoxLayout, QWidget,
+    QVBoxLayout, QWidget,
 )
 
 from .. import _layers as L
@@ -70,7 +70,8 @@ class SetupWidget(WorkflowWidget):
 
         # pillars
         self.pillar_picker = LayerPicker(napari_viewer, nl.Points, role="pillars", allow_none=True)
-        self.new_pillars_button = QPushButton("New pillar layer")
+        self.new_pillars_button = QPushButton("New")
+        self.new_pillars_button.setToolTip("New pillar Points layer: click each pillar top.")
         self.new_pillars_button.clicked.connect(self.new_pillar_layer)
         self.pillar_side = QComboBox()
         self.pillar_side.addItems(["left", "right"])
@@ -83,13 +84,14 @@ class SetupWidget(WorkflowWidget):
             choices={"method": ["auto", "template", "phase", "flow"]},
             units={"stiffness_uN_per_um": "µN/µm", "stiffness_right_uN_per_um": "µN/µm", "E_MPa": "MPa",
                    "height_um": "µm", "force_location_um": "µm", "diameter_um": "µm", "width_um": "µm",
-                   "thickness_um": "µm", "radius_px": "px"},
+                   "thickness_um": "µm", "radius_px": "px", "max_radius_px": "px"},
             labels={"stiffness_uN_per_um": "stiffness", "stiffness_right_uN_per_um": "right stiffness",
                     "E_MPa": "Young's modulus", "height_um": "height", "force_location_um": "force location",
                     "diameter_um": "diameter", "width_um": "width", "thickness_um": "thickness",
-                    "radius_px": "patch radius", "method": "tracking method"},
+                    "radius_px": "patch radius", "method": "tracking method",
+                    "max_radius_px": "max. pillar radius"},
             advanced=("stiffness_right_uN_per_um", "E_MPa", "height_um", "force_location_um", "diameter_um",
-                      "width_um", "thickness_um", "method", "radius_px"),
+                      "width_um", "thickness_um", "method", "radius_px", "max_radius_px"),
             ranges={"radius_px": (1, 500)}, title_advanced="Geometry and tracking",
         )
         self.pillar_form._fields["stiffness_uN_per_um"].none_box.setText("unknown")
@@ -116,8 +118,10 @@ class SetupWidget(WorkflowWidget):
             advanced=("inset_px", "min_width_fraction"), ranges={"rows": (1, 500), "cols": (1, 2000),
                                                                   "inset_px": (0, 1000)},
         )
-        # spacing "auto" = use rows × columns
-        self.grid_form._fields["spacing_um"].none_box.setText("use rows × columns")
+        # spacing "auto" = use rows × columns; rows/columns are always given
+        self.grid_form._fields["spacing_um"].none_box.setText("rows × cols")
+        for name in ("rows", "cols"):
+            self.grid_form._fields[name].none_box.setVisible(False)
         self.particles_picker = LayerPicker(napari_viewer, nl.Points, role="particles", allow_none=True)
         self.grid_button = QPushButton("Generate particles")
         self.grid_button.clicked.connect(self.generate_grid)
@@ -178,12 +182,7 @@ class SetupWidget(WorkflowWidget):
         lay.addLayout(row)
         lay.addStretch(1)
 
-        scroll = QScrollArea()
-        scroll.setWidgetResizable(True)
-        scroll.setWidget(body)
-        outer = QVBoxLayout(self)
-        outer.setContentsMargins(0, 0, 0, 0)
-        outer.addWidget(scroll)
+        self.set_body(body)
         self.setMinimumWidth(340)
         self._on_image_changed()
 

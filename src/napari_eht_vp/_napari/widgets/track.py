@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 from qtpy.QtWidgets import (
-    QCheckBox, QFileDialog, QFormLayout, QHBoxLayout, QLabel, QLineEdit, QPushButton, QScrollArea,
+    QCheckBox, QFileDialog, QFormLayout, QHBoxLayout, QLabel, QLineEdit, QPushButton,
     QVBoxLayout, QWidget,
 )
 
@@ -151,18 +151,14 @@ class TrackWidget(WorkflowWidget):
         lay.addWidget(self.export_button)
         lay.addWidget(self.info)
         lay.addStretch(1)
-        scroll = QScrollArea()
-        scroll.setWidgetResizable(True)
-        scroll.setWidget(body)
-        outer = QVBoxLayout(self)
-        outer.setContentsMargins(0, 0, 0, 0)
-        outer.addWidget(scroll)
+        self.set_body(body)
         self.setMinimumWidth(340)
 
         self.result = None  # core TrackResult of the last run
         self.tracks = None  # current Tracks (after edits)
         self.cache = None
         self.plot = None
+        self.plot_dock = None
         self.tracks_layer = None
         self.pillar_tracks_layer = None
         self._watched = None
@@ -278,7 +274,7 @@ class TrackWidget(WorkflowWidget):
         if result.pillars is not None:
             data, kwargs, _ = L.tracks_layer_data(pillar_tracks_to_tracks(result.pillars), name="pillar tracks",
                                                   role="pillar_tracks", colormap="plasma")
-            kwargs.update(tail_width=4, tail_length=30)
+            kwargs.update(tail_width=4)
             if self.pillar_tracks_layer is not None and self.pillar_tracks_layer in self.viewer.layers:
                 _replace_tracks(self.pillar_tracks_layer, data, kwargs)
             else:
@@ -316,7 +312,8 @@ class TrackWidget(WorkflowWidget):
 
         if self.plot is None:
             self.plot = PlotDock(self.viewer)
-            self.viewer.window.add_dock_widget(self.plot, name="EHT plots", area="right", tabify=False)
+            self.plot_dock = self.viewer.window.add_dock_widget(self.plot, name="EHT plots", area="right",
+                                                                tabify=False)
 
     # -- particle edits -----------------------------------------------------------------------------
     def _watch_particles(self, result):
