@@ -23,6 +23,7 @@ from .compute import compute_flow
 from .opencv_backends import robust_range
 from .params import FlowParams
 from .sampling import check_bbox
+from .tvl1 import tvl1_flow
 
 
 class RestFrameWarning(UserWarning):
@@ -55,7 +56,7 @@ def _read(frames, t: int, box) -> np.ndarray:
 
 def iter_flows(frames, params: FlowParams | None = None, bbox=None, reference: int | None = None,
                progress: Callable[[int, int], object] | None = None, *,
-               info: dict | None = None) -> Iterator[tuple[int, np.ndarray]]:
+               info: dict | None = None, warm_start: bool = True) -> Iterator[tuple[int, np.ndarray]]:
     """Stream the flow of every frame of a recording.
 
     Parameters
@@ -76,8 +77,8 @@ def iter_flows(frames, params: FlowParams | None = None, bbox=None, reference: i
     info : dict, optional, keyword only
         Filled with ``reference_frame``, ``value_range``, ``bbox``, ``mode``, ``method``,
         ``iterations`` ({t: TV-L1 inner iterations}), ``residuals`` ({t: TV-L1 data residual,
-        0–255 units}), ``cold_restarts`` (frames whose warm start was redone cold because
-        its residual jumped) and ``reference_info`` (when chosen automatically).
+        0–255 units}), ``restarts`` (frames whose warm start was redone with the full
+        pyramid / cold because its residual jumped) and ``reference_info`` (when chosen automatically).
 
     Yields
     ------
@@ -95,7 +96,7 @@ def iter_flows(frames, params: FlowParams | None = None, bbox=None, reference: i
     T = shape[0]
     box = check_bbox(bbox, shape[1:])
     record = info if info is not None else {}
-    record.update(mode=p.mode, method=p.method, bbox=box, iterations={})
+    record.update(mode=p.mode, method=p.method, bbox=box, iterations={}, warm_start=bool(warm_start))
     if p.mode == "frame_to_frame":
         if T < 2:
             raise InputError("Frame-to-frame flow needs at least 2 frames.")
@@ -117,29 +118,43 @@ def _value_range(img, params: FlowParams):
     return robust_range(img)
 
 
-#: a warm-started TV-L1 solve whose data residual exceeds FALLBACK_FACTOR × the previous
-#: frame's residual + FALLBACK_OFFSET (0–255 units) is redone from a cold start
-FALLBACK_FACTOR = 1.5
-FALLBACK_OFFSET = 1.0
+#: a warm-started TV-L1 solve is redone (full pyramid from the same initial flow, then cold)
+#: when its mean data residual exceeds FALLBACK_MEAN × the neighbouring frame's + 0.05, or its
+#: 99th percentile exceeds FALLBACK_P99 × the neighbour's + 0.5 (0–255 units): a localised
+#: failure (a region locked onto a wrong minimum) shows up in the tail of the residual
+FALLBACK_MEAN = 1.25
+FALLBACK_P99 = 1.5
 
 
 def _solve(I0, I1, p, init, vr, prev_res, t, record):
-    """One pair; TV-L1 warm starts that lock onto a wrong minimum are redone cold."""
+    """One pair. A warm-started TV-L1 solve whose data residual jumps (a change from the
+    neighbouring frame too large for the finest levels) is redone with the full pyramid from
+    the same initial flow, then from a cold start; the lowest residual wins.
+    ``prev_res`` / return value: (mean, p99) residual of the neighbouring / this frame."""
     st = {}
     flow = compute_flow(I0, I1, p, init=init, value_range=vr, info=st)
-    res = st.get("residual")
-    its = st.get("iterations")
-    if init is not None and res is not None and prev_res is not None \
-            and res > FALLBACK_FACTOR * prev_res + FALLBACK_OFFSET:
-        cold = {}
-        flow_c = compute_flow(I0, I1, p, init=None, value_range=vr, info=cold)
-        record.setdefault("cold_restarts", []).append(int(t))
-        its = (its or 0) + cold.get("iterations", 0)
-        if cold["residual"] < res:
-            flow, res = flow_c, cold["residual"]
-    if its is not None:
-        record["iterations"][t] = int(its)
-        record.setdefault("residuals", {})[t] = float(res)
+    if "residual" not in st:
+        return flow, None
+    res = (st["residual"], st["residual_p99"])
+    its = st["iterations"]
+
+    def bad(r):
+        return r[0] > FALLBACK_MEAN * prev_res[0] + 0.05 or r[1] > FALLBACK_P99 * prev_res[1] + 0.5
+
+    if init is not None and prev_res is not None and bad(res):
+        record.setdefault("restarts", []).append(int(t))
+        for how in ("full_pyramid", "cold"):
+            st2 = {}
+            f2 = tvl1_flow(I0, I1, p.tvl1, init=init if how == "full_pyramid" else None, value_range=vr,
+                           info=st2, full_pyramid=True)
+            its += st2["iterations"]
+            r2 = (st2["residual"], st2["residual_p99"])
+            if r2[1] < res[1]:
+                flow, res = f2, r2
+            if not bad(res):
+                break
+    record["iterations"][t] = int(its)
+    record.setdefault("residuals", {})[t] = float(res[0])
     return flow, res
 
 
@@ -163,7 +178,7 @@ def _iter_reference(frames, T, box, ref, p, progress, record):
             if progress is not None:
                 progress(done, T)
             yield t, flow
-            prev = flow
+            prev = flow if record["warm_start"] else None
 
 
 def _iter_frame_to_frame(frames, T, box, p, progress, record):
@@ -178,7 +193,7 @@ def _iter_frame_to_frame(frames, T, box, p, progress, record):
         if progress is not None:
             progress(t, T - 1)
         yield t, flow
-        prev, prev_img = flow, img
+        prev, prev_img = (flow if record["warm_start"] else None), img
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:

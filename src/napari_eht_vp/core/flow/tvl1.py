@@ -277,7 +277,7 @@ def normalize_pair(I0, I1, value_range=None, mode: str = "minmax"):
 
 
 def tvl1_flow(I0, I1, params: TVL1Params | None = None, init=None, value_range=None,
-              info: dict | None = None) -> np.ndarray:
+              info: dict | None = None, *, full_pyramid: bool = False) -> np.ndarray:
     """TV-L1 flow (H, W, 2) float32 (dy, dx px) from ``I0`` to ``I1`` on ``I0``'s grid.
 
     Parameters
@@ -295,8 +295,13 @@ def tvl1_flow(I0, I1, params: TVL1Params | None = None, init=None, value_range=N
         Filled with ``iterations`` (total inner iterations), ``iterations_per_warp`` (list,
         coarse to fine), ``work`` (inner iterations in full-resolution equivalents: each
         weighted by its level's pixel count), ``scales`` (levels solved), ``warps``,
-        ``residual`` (mean |I1(x+u) − I0| of the result in 0–255 units, inside pixels) and
+        ``residual`` / ``residual_p99`` (mean / 99th percentile of |I1(x+u) − I0| of the result
+        in 0–255 units, inside pixels) and
         ``n_outside`` (pixels whose target lies outside I1).
+    full_pyramid : bool, keyword only
+        With ``init``: still solve all ``n_scales`` levels with ``n_warps`` warps (the initial
+        flow is downsampled to the coarsest level), which recovers large changes from the
+        initial flow at the cost of a cold start.
     """
     p = TVL1Params() if params is None else params
     p.validate()
@@ -314,8 +319,8 @@ def tvl1_flow(I0, I1, params: TVL1Params | None = None, init=None, value_range=N
         init = np.asarray(init, dtype=np.float32)
         if init.shape != I0.shape + (2,):
             raise InputError(f"init flow has shape {init.shape}, expected {I0.shape + (2,)}.")
-        n_scales = min(p.warm_n_scales, p.n_scales)
-        n_warps = p.warm_n_warps
+        n_scales = p.n_scales if full_pyramid else min(p.warm_n_scales, p.n_scales)
+        n_warps = p.n_warps if full_pyramid else p.warm_n_warps
     else:
         n_scales = p.n_scales
         n_warps = p.n_warps
@@ -355,10 +360,13 @@ def tvl1_flow(I0, I1, params: TVL1Params | None = None, init=None, value_range=N
         n_out = warp_bicubic3(J1, gy, gx, flow, w_img, w_gy, w_gx)
         inside = (w_gy != 0) | (w_gx != 0)
         res = np.abs(w_img - J0)
-        residual = float(res[inside].mean()) if inside.any() else float(res.mean())
+        sel = res[inside] if inside.any() else res.ravel()
+        residual = float(sel.mean())
+        residual_p99 = float(np.percentile(sel, 99))
         full = shapes[0][0] * shapes[0][1]
         info.update(iterations=int(sum(its)), iterations_per_warp=its, scales=len(shapes), warps=n_warps,
-                    warm_start=init is not None, residual=residual, n_outside=int(n_out),
+                    warm_start=init is not None, residual=residual, residual_p99=residual_p99,
+                    n_outside=int(n_out),
                     work=float(sum(n * shapes[len(shapes) - 1 - k // n_warps][0]
                                    * shapes[len(shapes) - 1 - k // n_warps][1] for k, n in enumerate(its)) / full))
     return flow
