@@ -322,3 +322,31 @@ def test_video_from_array():
         Video.from_array(frames, fps=-1.0)
     with pytest.raises(VideoReadError):
         Video.from_array(np.zeros((2, 3, 4, 5)))
+
+
+def test_compressed_hyperstack_lazy_selection(tmp_path):
+    rng = np.random.default_rng(5)
+    data = rng.integers(0, 4000, size=(5, 2, 3, 16, 20)).astype(np.uint16)  # T Z C Y X
+    p = tmp_path / "hc.tif"
+    tifffile.imwrite(p, data, imagej=True, compression="zlib", metadata={"axes": "TZCYX", "finterval": 0.25})
+    v = read_video(p, channel=2, z=1)
+    assert isinstance(v.data, LazyFrames) and v.fps == pytest.approx(4.0)
+    np.testing.assert_array_equal(v.data[4], data[4, 1, 2])
+    np.testing.assert_array_equal(np.asarray(v.data), data[:, 1, 2])
+    np.testing.assert_array_equal(v.data[-1], data[-1, 1, 2])
+
+
+def test_lazy_avi_random_access(tmp_path, monkeypatch):
+    from napari_eht_vp.core import video as vmod
+
+    rng = np.random.default_rng(6)
+    frames = np.stack([np.full((32, 48), 10 + 20 * i, np.uint8) + rng.integers(0, 5, (32, 48)).astype(np.uint8)
+                       for i in range(10)])
+    p = tmp_path / "l.avi"
+    _write_avi(p, frames, fps=15.0)
+    full = np.asarray(read_video(p).data)
+    monkeypatch.setattr(vmod, "VIDEO_IN_MEMORY_BYTES", 0)
+    v = read_video(p)
+    assert v.metadata["storage"] == "lazy-seek" and v.n_frames == 10
+    for i in (7, 2, 3, 9, 0):  # out of order: seeks
+        np.testing.assert_array_equal(v.data[i], full[i])

@@ -619,16 +619,11 @@ def _read_tiff_open(path: Path, tif, channel, z) -> Video:
     except Exception:
         data = None
     if data is None:
-        flat = list(series.pages)
-        fpath = str(path)
+        reader = _TiffPageReader(path)
 
         def getter(t: int, _outer=outer_shape):
             i = int(np.ravel_multi_index(outer_index(t), _outer)) if _outer else 0
-            page = flat[i]
-            if page is None:
-                raise VideoReadError(path, f"frame {t} is missing from the file (truncated?).", "Re-export the recording.")
-            with tifffile.TiffFile(fpath) as tf2:
-                return tf2.pages[page.index].asarray() if hasattr(page, "index") else tf2.asarray(key=i)
+            return reader.read(i)
 
         frame_shape = (ny, nx, shape[axes.index("S")]) if color else (ny, nx)
         data = LazyFrames(n_t, frame_shape, dtype, getter, description=str(path))
@@ -639,6 +634,57 @@ def _read_tiff_open(path: Path, tif, channel, z) -> Video:
         data = _GrayFrames(data, description=str(path))
         md["converted_from"] = "rgb"
     return Video(data=data, fps=fps, pixel_size_um=px, path=str(path), metadata=md)
+
+
+class _TiffPageReader:
+    """Decodes pages of the first series of a TIFF on demand through one open handle.
+
+    The handle is opened on first use and kept (re-opening per frame would re-parse the
+    IFD chain: O(T) per frame); access is serialised by a lock (tifffile handles are not
+    thread-safe).
+    """
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self._tif = None
+        self._pages = None
+        self._lock = threading.Lock()
+
+    def read(self, i: int) -> np.ndarray:
+        import tifffile
+
+        with self._lock:
+            if self._tif is None:
+                self._tif = tifffile.TiffFile(str(self.path))
+                self._pages = list(self._tif.series[0].pages)
+            page = self._pages[i] if 0 <= i < len(self._pages) else None
+            if page is None:
+                raise VideoReadError(self.path, f"image {i} is missing from the file (truncated?).",
+                                     "Re-export the recording.")
+            try:
+                return page.asarray()
+            except Exception as exc:
+                raise VideoReadError(self.path, f"image {i} cannot be decoded ({type(exc).__name__}: {exc}).",
+                                     "The file is corrupt; re-export the recording.") from exc
+
+    def close(self):
+        with self._lock:
+            if self._tif is not None:
+                self._tif.close()
+                self._tif = None
+                self._pages = None
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    def __getstate__(self):  # picklable (e.g. for process pools): reopen lazily
+        return {"path": self.path}
+
+    def __setstate__(self, state):
+        self.__init__(state["path"])
 
 
 # ----------------------------------------------------------------------------------------
@@ -654,6 +700,9 @@ def _read_folder(path: Path, channel, z) -> Video:
                              "Choose the folder holding the single-frame TIFFs, or a video file.")
     if len(files) == 1:
         return _read_tiff(files[0], channel, z)
+    if channel is not None or z is not None:
+        raise VideoReadError(path, "channel= / z= apply to multi-dimensional TIFF stacks, not to a folder of "
+                             "single-frame TIFFs.", "Leave them unset, or export one channel / plane per folder.")
     first = _read_tiff_single(files[0])
     color = first.ndim == 3 and first.shape[-1] in (3, 4)
     if first.ndim != 2 and not color:
