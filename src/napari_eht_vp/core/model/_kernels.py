@@ -88,12 +88,14 @@ def _solve_band(L, b, r, x):
 
 @_jit
 def _g(eps, beta):
+    """g(ε) = expm1(β ε)/β and g'(ε) = exp(β ε) (one transcendental; series for small β ε)."""
     if beta == 0.0:
         return eps, 1.0
     x = beta * eps
     if abs(x) < 1e-4:
-        return eps * (1.0 + x * (0.5 + x * (1.0 / 6.0 + x / 24.0))), np.exp(x)
-    return np.expm1(x) / beta, np.exp(x)
+        return eps * (1.0 + x * (0.5 + x * (1.0 / 6.0 + x / 24.0))), 1.0 + x * (1.0 + x * (0.5 + x / 6.0))
+    em = np.expm1(x)
+    return em / beta, 1.0 + em
 
 
 @_jit

@@ -74,11 +74,10 @@ def _time_grid(t: np.ndarray, dt: float):
     """Internal step times and the index of every output time in them."""
     gaps = np.diff(t)
     n = np.maximum(1, np.ceil(gaps / dt - 1e-9).astype(int))
-    pieces = [t[:1]]
-    for k in range(gaps.size):
-        pieces.append(t[k] + gaps[k] * np.arange(1, n[k] + 1) / n[k])
-    steps = np.concatenate(pieces)
     out_index = np.concatenate([[0], np.cumsum(n)])
+    k = np.repeat(np.arange(gaps.size), n)  # interval of every internal step
+    j = np.arange(k.size) - out_index[:-1][k] + 1  # 1..n[k] within the interval
+    steps = np.concatenate([t[:1], t[k] + gaps[k] * j / n[k]])
     steps[out_index] = t  # exact output times
     return steps, out_index
 
