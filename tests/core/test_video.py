@@ -350,3 +350,26 @@ def test_lazy_avi_random_access(tmp_path, monkeypatch):
     assert v.metadata["storage"] == "lazy-seek" and v.n_frames == 10
     for i in (7, 2, 3, 9, 0):  # out of order: seeks
         np.testing.assert_array_equal(v.data[i], full[i])
+
+
+def test_write_tiff_streams_lazy_frames_and_converts_dtypes(tmp_path):
+    frames = _frames(T=6)
+    src = write_tiff(tmp_path / "src.tif", frames, fps=5.0, pixel_size_um=2.0)
+    tifffile.imwrite(tmp_path / "z.tif", frames, compression="zlib")
+    lazy = read_video(tmp_path / "z.tif")
+    assert isinstance(lazy.data, LazyFrames)
+    out = write_tiff(tmp_path / "copy.tif", lazy.with_metadata(fps=5.0, pixel_size_um=2.0))
+    v = read_video(out)
+    np.testing.assert_array_equal(np.asarray(v.data), frames)
+    assert v.fps == pytest.approx(5.0) and v.pixel_size_um == pytest.approx(2.0)
+    assert src.is_file()
+    # int32 within range -> uint16; float64 -> float32; negative ints rejected
+    v32 = read_video(write_tiff(tmp_path / "i32.tif", frames.astype(np.int32)))
+    assert v32.dtype == np.uint16
+    vf = read_video(write_tiff(tmp_path / "f64.tif", frames.astype(np.float64) / 7))
+    assert vf.dtype == np.float32
+    from napari_eht_vp.core.errors import InputError
+
+    with pytest.raises(InputError, match="outside"):
+        write_tiff(tmp_path / "neg.tif", -frames.astype(np.int32) - 1)
+    assert not (tmp_path / "neg.tif").exists()
