@@ -362,3 +362,18 @@ def test_cli_synth(tmp_path):
     args = parser.parse_args(["synth", "--out", str(tmp_path / "o2"), "--params", str(bad)])
     with pytest.raises(InputError, match="nonsense"):
         args.func(args)
+
+
+def test_trace_twitch_and_fast_pacing_reach_requested_peak():
+    from napari_eht_vp.core.synthetic import GroundTruth
+    from napari_eht_vp.core.twitch import TraceTwitch
+
+    p = SyntheticParams(shape_yx=(80, 200), n_frames=2000, fps=1000.0)
+    tr = TraceTwitch(time_s=[0.0, 0.2, 0.3, 0.6, 2.0], tension_kPa_values=[0.0, 0.0, 3.0, 0.0, 0.0])
+    dl, dr = GroundTruth(p, AnalyticContraction(p, peak_displacement_px=4.0, twitch=tr)).inward_deflection_px()
+    assert dl.max() == pytest.approx(4.0, rel=1e-6) and dl[:200].max() == 0.0
+    assert np.argmax(dl) == 300
+    # 3 Hz pacing: the twitches overlap, the highest peak still equals the requested value
+    src = AnalyticContraction(p, peak_displacement_px=2.0, twitch=HillTwitch(rate_hz=3.0))
+    dl, _ = GroundTruth(p, src).inward_deflection_px()
+    assert dl.max() == pytest.approx(2.0, rel=1e-4)

@@ -557,7 +557,7 @@ class AnalyticContraction:
     Parameters
     ----------
     params : the recording geometry (pillar centres, radius).
-    peak_displacement_px : inward pillar displacement at the twitch peak (px).
+    peak_displacement_px : inward pillar displacement at the (highest) twitch peak (px).
     transverse_ratio : transverse (width-narrowing) strain / axial strain (dimensionless).
     twitch : time course (anything with ``tension_kPa(t_s)``; HillTwitch by default:
         1 Hz, time to peak 130 ms, RT90 230 ms, first onset at 0.1 s).
@@ -586,13 +586,22 @@ class AnalyticContraction:
             self._memo[float(t)] = float(v)
 
     def _find_peak_norm(self) -> float:
+        """Maximum tension (kPa) of the twitch over the recording (0.1 ms grid).
+
+        The window is [0, max(duration, first onset + 1 s)], so it holds at least one whole
+        twitch; overlapping beats (fast pacing) are included, so the pillars reach exactly
+        ``peak_displacement_px`` at the highest peak. Falls back on ``peak_kPa`` (or 1) for a
+        twitch that is zero throughout.
+        """
         tw = self.twitch
-        if isinstance(tw, HillTwitch):
-            return float(tw.peak_kPa) if tw.peak_kPa != 0 else 1.0
-        # generic tension source: normalise by its maximum over a long window
-        t = np.linspace(0.0, 10.0, 20001)
-        m = float(np.max(np.abs(tw.tension_kPa(t))))
-        return m if m > 0 else 1.0
+        onset = float(getattr(tw, "onset_s", 0.0) or 0.0)
+        t_end = max(self.params.n_frames / float(self.params.fps), onset + 1.0)
+        t = np.arange(0.0, t_end + 1e-4, 1e-4)
+        m = float(np.max(np.abs(np.asarray(tw.tension_kPa(t), float))))
+        if m > 0:
+            return m
+        peak = float(getattr(tw, "peak_kPa", 0.0) or 0.0)
+        return peak if peak > 0 else 1.0
 
     def activation(self, t_s) -> np.ndarray:
         """Twitch time course normalised to peak 1 (dimensionless) at times ``t_s`` (s)."""

@@ -509,7 +509,8 @@ def _read_tiff_open(path: Path, tif, channel, z) -> Video:
     _check_tiff_integrity(path, tif, series)
     axes = series.axes
     shape = tuple(series.shape)
-    md: dict = {"format": "tiff", "axes_in_file": axes, "shape_in_file": list(shape), "metadata_source": {}}
+    md: dict = {"format": "tiff", "axes_in_file": axes, "shape_in_file": list(shape), "metadata_source": {},
+                "n_series": len(tif.series)}
     fps = px = None
 
     # ---- metadata -------------------------------------------------------------------
@@ -927,7 +928,7 @@ def try_read_video(path) -> Video | None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ColorConversionWarning)
             return read_video(p)
-    except (VideoReadError, MetadataError, OSError, ValueError):
+    except (VideoReadError, MetadataError, OSError, ValueError, RuntimeError):
         return None
 
 
