@@ -6,7 +6,8 @@ Reports the wall time of one beat (1 s at 100 fps output) of a rows × cols netw
 default implicit integrator (BDF2, numba kernels), the scipy reference path, backward Euler
 and forward Euler at half its stable step, with and without effects, plus the accuracy of the
 default time step against a fine-step reference (max node-displacement and peak-force error).
-Target (fitter budget): ≤ 50 ms per beat for 5 × 20.
+Target (fitter budget): ≤ 50 ms per beat for 5 × 20. Medians of wall-clock and process CPU
+time are printed (the CPU time is the better number on a shared, loaded machine).
 """
 
 from __future__ import annotations
@@ -30,12 +31,13 @@ EFFECTS = {
 
 def timeit(fn, repeat):
     fn()  # warm-up (numba compilation / caches)
-    ts = []
+    ts, cs = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         ts.append(time.perf_counter() - t0)
-    return float(np.median(ts)), float(np.min(ts)), out
+        cs.append(time.process_time() - c0)
+    return float(np.median(ts)), float(np.median(cs)), out
 
 
 def main(argv=None):
@@ -58,10 +60,10 @@ def main(argv=None):
     print(f"network {a.rows} x {a.cols}: {net.n_nodes} nodes, {net.n_elements} elements; one beat, 100 output frames")
     for name, (p, backend) in cases.items():
         rep = a.repeat if backend != "scipy" else max(3, a.repeat // 5)
-        med, best, r = timeit(lambda p=p, backend=backend: simulate(net, p, t, backend=backend), rep)
+        med, cpu, r = timeit(lambda p=p, backend=backend: simulate(net, p, t, backend=backend), rep)
         it = r.info
         extra = f"steps {it.get('n_steps')}, Newton its {it.get('newton_iterations', '-')}, factorisations {it.get('factorisations', '-')}"
-        print(f"  {name:48s} median {med * 1e3:7.2f} ms  (best {best * 1e3:6.2f} ms)  {extra}")
+        print(f"  {name:48s} wall {med * 1e3:7.2f} ms  CPU {cpu * 1e3:6.2f} ms  {extra}")
     ref = simulate(net, base.replace(dt_s=1e-4), t)
     for dt in (0.01, 0.005, 0.0025):
         for order in (2, 1):

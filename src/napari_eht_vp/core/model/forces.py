@@ -82,13 +82,25 @@ class Mechanics:
         x0 = network.all_positions_um
         self.d0 = x0[self.j] - x0[self.i]  # rest element vectors
         E = self.i.size
-        # incidence matrix: d = d0 + B @ U
-        rows = np.repeat(np.arange(E), 2)
-        cols = np.column_stack([self.j, self.i]).ravel()
-        vals = np.tile([1.0, -1.0], E)
-        self.B = sp.csr_matrix((vals, (rows, cols)), shape=(E, M))
-        self.BT = self.B.T.tocsr()
-        self._build_pattern()
+        self._B = None
+        self._pattern_built = False
+
+    @property
+    def B(self) -> sp.csr_matrix:
+        """(E, M) incidence matrix: element vectors d = d0 + B @ U (built on first use)."""
+        if self._B is None:
+            E, M = self.i.size, self.M
+            rows = np.repeat(np.arange(E), 2)
+            cols = np.column_stack([self.j, self.i]).ravel()
+            vals = np.tile([1.0, -1.0], E)
+            self._B = sp.csr_matrix((vals, (rows, cols)), shape=(E, M))
+            self._BT = self._B.T.tocsr()
+        return self._B
+
+    @property
+    def BT(self) -> sp.csr_matrix:
+        self.B
+        return self._BT
 
     # ----------------------------------------------------------------------------- forces
     def geometry(self, U: np.ndarray):
@@ -146,6 +158,12 @@ class Mechanics:
         self._indptr = np.concatenate([[0], np.cumsum(np.bincount(colsu, minlength=n))]).astype(np.int32)
 
     def jacobian(self, L, u, f, axial_k, diag_dof) -> sp.csc_matrix:
+        if not self._pattern_built:
+            self._build_pattern()
+            self._pattern_built = True
+        return self._jacobian(L, u, f, axial_k, diag_dof)
+
+    def _jacobian(self, L, u, f, axial_k, diag_dof) -> sp.csc_matrix:
         """Sparse (2M × 2M) matrix Σ_e [axial_k·u uᵀ + f/L·(I − u uᵀ)] + diag(diag_dof).
 
         ``axial_k`` (E,) is the axial tangent (µN/µm, incl. dashpot/Δt terms), ``f`` (E,) the total

@@ -33,6 +33,7 @@ import warnings
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.optimize import minimize_scalar
 
@@ -149,12 +150,24 @@ def _stable_dt(mech: Mechanics, params: ModelParams, t) -> float:
         tk = _tension_kPa(params.twitch, t, mech.delay_s) * 1e-3 * mech.active_area[None, :]
         act = tk[int(np.argmax(np.abs(tk).sum(axis=1)))]
     K = mech.stiffness_matrix(active_uN=act)
-    D = mech.damping_matrix()
     n = K.shape[0]
-    if n <= 3000:
-        lam = scipy.linalg.eigh(K.toarray(), D.toarray(), eigvals_only=True, subset_by_index=[n - 1, n - 1])[0]
-    else:
-        lam = spla.eigsh(K, k=1, M=D.tocsc(), which="LA", return_eigenvectors=False)[0]
+    if mech.has_dashpots:
+        D = mech.damping_matrix()
+        # symmetric generalised problem K φ = λ D φ via the Cholesky factor of the (SPD) D
+        Dd = D.toarray()
+        Lc = scipy.linalg.cholesky(Dd, lower=True)
+        A = scipy.linalg.solve_triangular(Lc, scipy.linalg.solve_triangular(Lc, K.toarray(), lower=True).T, lower=True)
+        A = 0.5 * (A + A.T)
+        Aop = A
+    else:  # diagonal drag: D^-1/2 K D^-1/2
+        s = 1.0 / np.sqrt(np.repeat(mech.gamma, 2))
+        Aop = (sp.diags(s) @ K @ sp.diags(s)).tocsr()
+    try:
+        lam = float(spla.eigsh(Aop, k=1, which="LA", return_eigenvectors=False, tol=1e-10,
+                               ncv=min(n, 40))[0])
+    except (spla.ArpackNoConvergence, ValueError):
+        dense = Aop.toarray() if sp.issparse(Aop) else Aop
+        lam = float(np.linalg.eigvalsh(dense)[-1])
     return float(2.0 / lam) if lam > 0 else np.inf
 
 
@@ -247,6 +260,21 @@ class _Implicit:
         return self.advance(Um, Ub, tm, t1, hl, act1, depth + 1)
 
 
+def _band(network: Network):
+    """Node → DOF numbering and half-bandwidth of the network (cached on the network)."""
+    cache = network.__dict__.setdefault("_cache", {})
+    key = ("band", network.n_nodes, network.n_elements)
+    if key not in cache:
+        M = network.n_nodes + 2
+        ax, pp = network.local_coordinates(network.all_positions_um)
+        ax[network.n_nodes] = -np.inf  # left pillar first, right pillar last
+        ax[network.n_nodes + 1] = np.inf
+        order_key = np.empty(M)
+        order_key[np.lexsort((pp, ax))] = np.arange(M)  # column by column, top to bottom
+        cache[key] = band_ordering(M, network.element_i, network.element_j, order_key)
+    return cache[key]
+
+
 def simulate(network: Network, params=None, t_s=None, *, backend: str = "auto") -> SimResult:
     """Simulate the network on the output time base ``t_s`` (s).
 
@@ -315,12 +343,7 @@ def simulate(network: Network, params=None, t_s=None, *, backend: str = "auto") 
 
     U = np.zeros((M, 2))
     if use_numba:
-        ax, pp = network.local_coordinates(network.all_positions_um)
-        ax[network.n_nodes] = -np.inf  # left pillar first, right pillar last
-        ax[network.n_nodes + 1] = np.inf
-        key = np.empty(M)
-        key[np.lexsort((pp, ax))] = np.arange(M)  # column by column, top to bottom
-        dof0, bw = band_ordering(M, mech.i, mech.j, key)
+        dof0, bw = _band(network)
         kargs = (np.ascontiguousarray(steps), np.ascontiguousarray(act), mech.active_idx.astype(np.int64),
                  np.ascontiguousarray(mech.d0), mech.i.astype(np.int64), mech.j.astype(np.int64),
                  mech.L0.astype(float), mech.EA.astype(float), float(mech.beta), mech.c.astype(float),
@@ -391,8 +414,7 @@ def _assemble(network, params, mech: Mechanics, t, U_out, V_out, act_out, info) 
     T = t.size
     E = mech.i.size
     # element forces at the output times, vectorised over time
-    dU = (mech.B @ U_out.transpose(1, 0, 2).reshape(M, 2 * T)).reshape(E, T, 2).transpose(1, 0, 2)
-    d = mech.d0[None] + dU
+    d = mech.d0[None] + (U_out[:, mech.j] - U_out[:, mech.i])
     L = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
     u = d / L[..., None]
     from .forces import stiffening
@@ -402,7 +424,7 @@ def _assemble(network, params, mech: Mechanics, t, U_out, V_out, act_out, info) 
     active = np.zeros((T, E))
     active[:, mech.active_idx] = act_out
     if mech.has_dashpots:
-        dV = (mech.B @ V_out.transpose(1, 0, 2).reshape(M, 2 * T)).reshape(E, T, 2).transpose(1, 0, 2)
+        dV = V_out[:, mech.j] - V_out[:, mech.i]
         viscous = mech.c[None] * np.einsum("tei,tei->te", u, dV)
     else:
         viscous = np.zeros((T, E))
