@@ -176,3 +176,30 @@ def test_elements_and_holes():
     assert holed.n_elements == net.n_elements - 8
     r = simulate(holed, ModelParams(), np.arange(30) / 100.0)
     assert np.all(np.isfinite(r.positions_um)) and r.force_uN.max() > 0
+
+
+def test_implicit_is_stable_far_above_the_explicit_limit():
+    """Stiff case (tiny drag): 10 ms steps are ~10⁴ × the explicit limit, yet the implicit
+    integrator lands on the analytic equilibrium of the single row."""
+    n, s, gl, gr, w = 6, 40.0, 30.0, 50.0, 60.0
+    net = single_row(n, s, gl, gr, w)
+    p = ModelParams(E_kPa=8.0, thickness_um=80.0, gamma_uN_s_per_um=1e-6, pillar_k_uN_per_um=0.6,
+                    pillar_k_right_uN_per_um=1.3, twitch=ConstantTension(1.7), dt_s=0.01)
+    t = np.linspace(0, 0.2, 21)
+    assert stable_dt_explicit(net, p) < 1e-4 * 0.01
+    r = simulate(net, p, t)
+    A = 80.0 * w
+    kh, fa = 8.0e-3 * A / s, 1.7e-3 * A
+    F = (n - 1) * fa / kh / (1 / 0.6 + 1 / 1.3 + (n - 1) / kh + (gl + gr) / (8e-3 * A))
+    assert r.force_left_uN[-1] == pytest.approx(F, rel=1e-6)
+    with pytest.raises(InputError, match="stable limit"):
+        simulate(net, p.replace(integrator="explicit"), t)
+
+
+def test_collapsing_network_raises_a_clear_error(strip):
+    from napari_eht_vp.core.model import SimulationError
+
+    p = ModelParams(E_kPa=0.2, twitch=ConstantTension(1.5))
+    with pytest.raises(SimulationError, match="increase E_kPa") as info:
+        simulate(strip, p, np.linspace(0, 0.5, 6))
+    assert isinstance(info.value, FloatingPointError)  # fitters treat it as an invalid trial point

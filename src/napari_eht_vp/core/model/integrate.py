@@ -393,7 +393,14 @@ def simulate(network: Network, params=None, t_s=None, *, backend: str = "auto") 
                     U_prev, h_prev = sUp, float(sh[0])
                 info["fallback_at_step"] = start
         for s in range(start, steps.size - 1):
-            U_new, V_new, U_before, h_last = stepper.advance(U, U_prev, steps[s], steps[s + 1], h_prev, act[s + 1])
+            try:
+                U_new, V_new, U_before, h_last = stepper.advance(U, U_prev, steps[s], steps[s + 1], h_prev, act[s + 1])
+            except SimulationError as exc:
+                peak = float(np.max(act / np.maximum(mech.active_area, 1e-300) * 1e3)) if act.size else 0.0
+                raise SimulationError(
+                    f"{exc} Peak active tension {peak:.3g} kPa vs E = {params.E_kPa:.3g} kPa: if the tension "
+                    "approaches E the Hill elements collapse; increase E_kPa or lower the twitch peak."
+                ) from None
             U_prev, U, h_prev = U_before, U_new, h_last
             if is_out[s + 1]:
                 U_out[slot[s + 1]] = U
