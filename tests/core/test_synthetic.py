@@ -12,6 +12,7 @@ from napari_eht_vp.core.errors import InputError
 from napari_eht_vp.core.synthetic import (
     AnalyticContraction,
     DisplacementSource,
+    GroundTruth,
     RigidShift,
     SyntheticParams,
     _inverse_map,
@@ -245,6 +246,22 @@ def test_noise_level():
     clean = generate(p).frames
     noisy = generate(p.replace(noise_sigma=0.02)).frames
     assert np.std(noisy - clean) == pytest.approx(0.02, rel=0.05)
+    # shot noise: variance = I / N (intensity I as a fraction of full scale)
+    shot = generate(p.replace(photons_full_scale=2000.0)).frames
+    r = (shot - clean) / np.sqrt(clean / 2000.0)
+    assert np.std(r) == pytest.approx(1.0, rel=0.05)
+
+
+def test_layer_of_and_static_background():
+    p = SyntheticParams(shape_yx=(120, 300), n_frames=30, dtype="float32")
+    gt = GroundTruth(p, AnalyticContraction(p, peak_displacement_px=3.0, drift_px_per_s=(1.0, 0.0)))
+    pts = np.array([[5.0, 150.0], list(p.centre_yx), list(p.pillar_left_yx), list(p.pillar_right_yx)])
+    np.testing.assert_array_equal(gt.layer_of(pts), [0, 1, 2, 3])
+    moving = gt.positions_px(pts)
+    static = gt.positions_px(pts, background_static=True)
+    np.testing.assert_allclose(static[:, 0], pts[0] + gt.global_shift_px)  # background: drift only
+    np.testing.assert_allclose(static[:, 1:], moving[:, 1:])
+    assert np.abs(moving[23, 0] - static[23, 0]).max() > 0.01  # the analytic field is not zero there
 
 
 def test_appearance_resembles_brightfield_eht():
@@ -349,7 +366,8 @@ def test_cli_synth(tmp_path):
     pfile.write_text(json.dumps({"synthetic": {"tissue_level": 0.45}, "source": {"transverse_ratio": 0.2}}))
     args = parser.parse_args(["synth", "--out", str(tmp_path / "o"), "--frames", "8", "--fps", "40",
                               "--pixel-size", "3.5", "--peak-displacement-px", "6", "--noise", "0.003",
-                              "--seed", "5", "--shape", "100", "260", "--params", str(pfile)])
+                              "--seed", "5", "--shape", "100", "260", "--params", str(pfile),
+                              "--drift", "0.5", "-0.25", "--psf-sigma", "0.7", "--flicker", "0.01"])
     assert args.func(args) == 0
     v = read_video(tmp_path / "o" / "video.tif")
     assert v.shape == (8, 100, 260) and v.fps == pytest.approx(40.0) and v.pixel_size_um == pytest.approx(3.5)
@@ -357,6 +375,9 @@ def test_cli_synth(tmp_path):
     assert truth["params"]["tissue_level"] == 0.45 and truth["params"]["seed"] == 5
     assert truth["source"]["peak_displacement_px"] == 6.0 and truth["source"]["transverse_ratio"] == 0.2
     assert truth["params"]["pillar_left_yx"][0] == 50.0  # geometry re-derived for the new shape
+    assert truth["params"]["psf_sigma_px"] == 0.7 and truth["params"]["flicker_sigma"] == 0.01
+    assert truth["source"]["drift_px_per_s"] == [0.5, -0.25]
+    np.testing.assert_allclose(truth["global_shift_px"][-1], [0.5 * 7 / 40, -0.25 * 7 / 40])
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"synthetic": {}, "source": {"nonsense": 1}}))
     args = parser.parse_args(["synth", "--out", str(tmp_path / "o2"), "--params", str(bad)])

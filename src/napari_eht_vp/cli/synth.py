@@ -35,7 +35,15 @@ def register(subparsers) -> None:
     p.add_argument("--peak-displacement-px", type=float, default=None, dest="peak_displacement_px",
                    help="inward pillar displacement at the twitch peak, px (default 2)")
     p.add_argument("--rate-hz", type=float, default=None, dest="rate_hz", help="beat rate, Hz (default 1)")
+    p.add_argument("--transverse-ratio", type=float, default=None, dest="transverse_ratio",
+                   help="transverse / axial strain (default 0.3)")
+    p.add_argument("--drift", type=float, nargs=2, default=None, metavar=("DY", "DX"),
+                   help="stage drift px/s (moves the whole image; default 0 0)")
     p.add_argument("--noise", type=float, default=None, help="Gaussian noise σ, fraction of full scale (default 0)")
+    p.add_argument("--photons", type=float, default=None,
+                   help="shot noise: photo-electrons at full scale (default 0 = none)")
+    p.add_argument("--psf-sigma", type=float, default=None, dest="psf_sigma", help="Gaussian PSF σ px (default 0)")
+    p.add_argument("--flicker", type=float, default=None, help="illumination flicker σ per frame (default 0)")
     p.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
     p.add_argument("--dtype", choices=("uint16", "uint8", "float32"), default=None, help="pixel type (default uint16)")
     p.add_argument("--params", default=None, help="JSON parameter file (see the module docs)")
@@ -60,6 +68,12 @@ def build(args):
         overrides["pixel_size_um"] = args.pixel_size
     if args.noise is not None:
         overrides["noise_sigma"] = args.noise
+    if args.photons is not None:
+        overrides["photons_full_scale"] = args.photons
+    if args.psf_sigma is not None:
+        overrides["psf_sigma_px"] = args.psf_sigma
+    if args.flicker is not None:
+        overrides["flicker_sigma"] = args.flicker
     if args.seed is not None:
         overrides["seed"] = args.seed
     if args.dtype is not None:
@@ -91,6 +105,10 @@ def build(args):
         twitch = twitch.replace(rate_hz=args.rate_hz)
     if args.peak_displacement_px is not None:
         src["peak_displacement_px"] = args.peak_displacement_px
+    if args.transverse_ratio is not None:
+        src["transverse_ratio"] = args.transverse_ratio
+    if args.drift is not None:
+        src["drift_px_per_s"] = tuple(args.drift)
     return params, AnalyticContraction(params, twitch=twitch, **src)
 
 

@@ -215,6 +215,8 @@ class SyntheticParams(Params):
     psf_sigma_px : Gaussian PSF σ (px) applied to every rendered frame (0 = none).
     flicker_sigma : std of the per-frame multiplicative illumination flicker (0 = none).
     noise_sigma : std of additive Gaussian noise (fraction of full scale; 0 = none).
+    photons_full_scale : shot noise: photo-electrons collected at full scale; each pixel
+        becomes Poisson(I · N) / N (0 = none). Applied before the Gaussian (read) noise.
     seed : seed of every random component (textures, flicker, noise).
     dtype : output pixel type, "uint16", "uint8" or "float32".
     """
@@ -251,6 +253,7 @@ class SyntheticParams(Params):
     psf_sigma_px: float = 0.0
     flicker_sigma: float = 0.0
     noise_sigma: float = 0.0
+    photons_full_scale: float = 0.0
     seed: int = 0
     dtype: str = "uint16"
 
@@ -300,7 +303,7 @@ class SyntheticParams(Params):
         self.texture_oversample = int(self.texture_oversample)
         if self.speckle_anisotropy < 1:
             raise InputError("SyntheticParams: speckle_anisotropy must be ≥ 1.")
-        for name in ("psf_sigma_px", "flicker_sigma", "noise_sigma"):
+        for name in ("psf_sigma_px", "flicker_sigma", "noise_sigma", "photons_full_scale"):
             if float(getattr(self, name)) < 0:
                 raise InputError(f"SyntheticParams: {name} must be ≥ 0.")
         if self.dtype not in _DTYPES:
@@ -753,21 +756,35 @@ class GroundTruth:
         a = self.params.axis_yx
         return self._pillar[:, 0] @ a, -(self._pillar[:, 1] @ a)
 
-    def positions_px(self, points_yx) -> np.ndarray:
+    def layer_of(self, points_yx) -> np.ndarray:
+        """(N,) int: what is visible at reference points at rest — 0 background, 1 tissue,
+        2 left pillar top, 3 right pillar top (tissue = outline alpha ≥ ½)."""
+        p = np.atleast_2d(np.asarray(points_yx, float))
+        lab = np.where(self.params.tissue_signed_distance_px(p[:, 0], p[:, 1]) >= 0, 1, 0)
+        pil = self.params.in_pillar(p)
+        lab[pil > 0] = pil[pil > 0] + 1
+        return lab
+
+    def positions_px(self, points_yx, background_static: bool = False) -> np.ndarray:
         """(T, N, 2) true positions (y, x) px in every frame of reference points (N, 2).
 
         ``p + u(p, t) + g(t)``; points inside a pillar top at rest move rigidly with it.
+        With ``background_static=True``, points on the background at rest (outside the
+        tissue outline and the pillar tops, see :meth:`layer_of`) move with ``g(t)`` only,
+        as the background pixels do.
         """
         p = np.atleast_2d(np.asarray(points_yx, float))
         if p.ndim != 2 or p.shape[1] != 2:
             raise InputError(f"positions_px: expected (N, 2) points (y, x), got shape {p.shape}.")
         lab = self.params.in_pillar(p)
+        bg = self.layer_of(p) == 0 if background_static else np.zeros(p.shape[0], bool)
         out = np.empty((self.n_frames, p.shape[0], 2))
         for i, t in enumerate(self.time_s):
             dy, dx = self.source.displacement_px(p[:, 0], p[:, 1], float(t))
             d = np.stack([np.broadcast_to(dy, p.shape[:1]), np.broadcast_to(dx, p.shape[:1])], axis=1)
             for k in (1, 2):
                 d[lab == k] = self._pillar[i, k - 1]
+            d[bg] = 0.0
             out[i] = p + d + self._global[i]
         return out
 
@@ -1108,6 +1125,9 @@ def generate(params: SyntheticParams | None = None, source: DisplacementSource |
         if params.psf_sigma_px > 0:
             img = ndimage.gaussian_filter(img, params.psf_sigma_px, mode="nearest")
         img = img * flicker[i]
+        if params.photons_full_scale > 0:
+            n_ph = float(params.photons_full_scale)
+            img = rng.poisson(np.clip(img, 0.0, None) * n_ph) / n_ph
         if params.noise_sigma > 0:
             img = img + params.noise_sigma * rng.standard_normal(img.shape)
         out[i] = _to_dtype(img, params.dtype)
