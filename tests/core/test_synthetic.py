@@ -398,3 +398,25 @@ def test_trace_twitch_and_fast_pacing_reach_requested_peak():
     src = AnalyticContraction(p, peak_displacement_px=2.0, twitch=HillTwitch(rate_hz=3.0))
     dl, _ = GroundTruth(p, src).inward_deflection_px()
     assert dl.max() == pytest.approx(2.0, rel=1e-4)
+
+
+def test_numba_kernels_match_numpy_references():
+    from napari_eht_vp.core import synthetic as S
+
+    v = np.linspace(-0.5, 1.5, 4001)
+    np.testing.assert_allclose(S._soft_range_kernel(v, 0.02, 0.98, 0.02), S._soft_range(v), atol=1e-12)
+    mid = (v > 0.45) & (v < 0.55)
+    np.testing.assert_allclose(S._soft_range(v)[mid], v[mid], atol=1e-9)  # unchanged mid-range
+    p = SyntheticParams(pillar_left_yx=(90, 70), pillar_right_yx=(120, 430))  # tilted axis
+    src = AnalyticContraction(p, peak_displacement_px=3.0, transverse_ratio=0.4)
+    rng = np.random.default_rng(0)
+    y, x = rng.uniform(0, 200, 4000), rng.uniform(0, 500, 4000)
+    t = 0.23
+    uy, ux = src.displacement_px(y, x, t)
+    vy, vx = src._u_lin(y, x, float(src.strain(t)))
+    d = src.pillar_displacement_px(t)
+    for k, (cy, cx) in enumerate(p.pillar_centres_yx()):
+        chi = 1.0 - S._smootherstep01((np.hypot(y - cy, x - cx) - p.pillar_radius_px) / src.anchor_width_px)
+        vy, vx = vy + chi * (d[k, 0] - vy), vx + chi * (d[k, 1] - vx)
+    np.testing.assert_allclose(uy, vy, atol=1e-12)
+    np.testing.assert_allclose(ux, vx, atol=1e-12)

@@ -68,7 +68,7 @@ __all__ = [
     "SyntheticRecording",
     "generate",
     "sample_recording",
-    "render_frame",
+    "params_from_json",
     "INVERSE_TOL_PX",
 ]
 
@@ -86,7 +86,7 @@ def _smoothstep(d, width):
 
 
 def _soft_range(v, lo=0.02, hi=0.98, softness=0.02):
-    """Smoothly confine intensities to about [lo, hi] (softplus floor and ceiling).
+    """numpy reference of :func:`_soft_range_kernel`: smoothly confine intensities to about [lo, hi] (softplus floor and ceiling).
 
     Keeps rendered frames free of hard clipping (which would make them non-smooth
     functions of position); values well inside the range are unchanged (< 1e-9 change
@@ -97,7 +97,7 @@ def _soft_range(v, lo=0.02, hi=0.98, softness=0.02):
 
 
 def _smootherstep01(x):
-    """C² step: 0 for x ≤ 0, 1 for x ≥ 1, 6x⁵ − 15x⁴ + 10x³ between."""
+    """numpy reference of the anchor blend in :func:`_analytic_displacement`: C² step: 0 for x ≤ 0, 1 for x ≥ 1, 6x⁵ − 15x⁴ + 10x³ between."""
     x = np.clip(x, 0.0, 1.0)
     return x * x * x * (x * (6.0 * x - 15.0) + 10.0)
 
@@ -444,15 +444,6 @@ class SyntheticParams(Params):
     def pillar_points(self) -> dict:
         """{"left": [[y, x]], "right": [[y, x]]} pillar-top centres at rest (px)."""
         return {"left": [list(map(float, self.pillar_left_yx))], "right": [list(map(float, self.pillar_right_yx))]}
-
-
-def _smax(a, b, k):
-    """Smooth maximum of a and b with smoothing scale k (px)."""
-    return 0.5 * (a + b + np.sqrt((a - b) ** 2 + k * k))
-
-
-def _smin(a, b, k):
-    return 0.5 * (a + b - np.sqrt((a - b) ** 2 + k * k))
 
 
 # ----------------------------------------------------------------------------------------
