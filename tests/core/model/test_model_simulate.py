@@ -203,3 +203,14 @@ def test_collapsing_network_raises_a_clear_error(strip):
     with pytest.raises(SimulationError, match="increase E_kPa") as info:
         simulate(strip, p, np.linspace(0, 0.5, 6))
     assert isinstance(info.value, FloatingPointError)  # fitters treat it as an invalid trial point
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_error_control_meets_rtol(strip, order):
+    t = np.arange(41) / 100.0
+    ref = _twitch_run(strip, dt_s=1.25e-4)
+    r = _twitch_run(strip, rtol=1e-3, implicit_order=order)
+    err = np.abs(r.displacement_um - ref.displacement_um).max() / np.abs(ref.displacement_um).max()
+    assert err < 1e-3
+    assert r.info["error_estimate_um"] <= 1e-3 * np.abs(r.displacement_um).max()
+    assert r.params.rtol == 1e-3 and r.time_s.size == t.size

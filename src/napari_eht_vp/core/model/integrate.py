@@ -301,6 +301,8 @@ def simulate(network: Network, params=None, t_s=None, *, backend: str = "auto") 
     if t_s is None:
         raise InputError("simulate: give the output times t_s (s), e.g. np.arange(n_frames) / fps.")
     t = _check_times(t_s)
+    if params.rtol is not None and params.integrator == "implicit" and params.dt_s is None:
+        return _simulate_to_tolerance(network, params, t, backend)
     setup = make_setup(network, params)
     mech = Mechanics(network, params, setup)
     M = mech.M
@@ -414,6 +416,28 @@ def simulate(network: Network, params=None, t_s=None, *, backend: str = "auto") 
                     factorisations=stepper.n_fact, halvings=stepper.n_halvings)
 
     return _assemble(network, params, mech, t, U_out, V_out, act[out_index], info)
+
+
+def _simulate_to_tolerance(network, params, t, backend, max_halvings: int = 10) -> SimResult:
+    """Halve the step from ``max_dt_s`` until the Richardson error estimate meets ``rtol``."""
+    p = params
+    order = params.implicit_order
+    dt = float(params.max_dt_s)
+    coarse = simulate(network, p.replace(rtol=None, dt_s=dt), t, backend=backend)
+    for _ in range(max_halvings):
+        fine = simulate(network, p.replace(rtol=None, dt_s=dt / 2), t, backend=backend)
+        err = float(np.max(np.abs(fine.positions_um - coarse.positions_um))) / (2.0**order - 1.0)
+        scale = float(np.max(np.abs(fine.displacement_um))) if fine.displacement_um.size else 0.0
+        if err <= params.rtol * max(scale, 1e-12):
+            fine.info.update(error_estimate_um=err, rtol=params.rtol)
+            fine.params = params
+            return fine
+        dt /= 2
+        coarse = fine
+    raise SimulationError(
+        f"simulate: could not reach rtol = {params.rtol:g} with steps down to {dt:.3g} s "
+        f"(error estimate {err:.3g} µm); loosen rtol."
+    )
 
 
 def _assemble(network, params, mech: Mechanics, t, U_out, V_out, act_out, info) -> SimResult:

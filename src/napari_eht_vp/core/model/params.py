@@ -49,6 +49,10 @@ class ModelParams(Params):
     dt_s : internal time step (s); None = automatic (implicit: ≤ ``max_dt_s`` and an integer
         fraction of the output interval; explicit: half the stable limit).
     max_dt_s : largest automatic implicit step (s).
+    rtol : optional error control for the implicit integrator (with ``dt_s=None``): the step is
+        halved from ``max_dt_s`` until the Richardson estimate of the error of the node
+        displacements is below ``rtol`` × their maximum. Meant for one-off simulations; leave it
+        None when fitting (a change in the chosen step would make the output jump).
     effects : extra physical effects, ``{name: {parameter: value}}`` (see ``EFFECTS``).
     """
 
@@ -65,6 +69,7 @@ class ModelParams(Params):
     implicit_order: int = 2
     dt_s: float | None = None
     max_dt_s: float = 0.005
+    rtol: float | None = None
     effects: dict = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
@@ -75,7 +80,7 @@ class ModelParams(Params):
             v = getattr(self, name)
             if not (isinstance(v, (int, float, np.floating, np.integer)) and np.isfinite(v) and v > 0):
                 raise InputError(f"ModelParams.{name} must be a positive number, got {v!r}.")
-        for name in ("gamma_pillar_uN_s_per_um", "pillar_k_right_uN_per_um", "dt_s"):
+        for name in ("gamma_pillar_uN_s_per_um", "pillar_k_right_uN_per_um", "dt_s", "rtol"):
             v = getattr(self, name)
             if v is not None and not (np.isfinite(v) and v > 0):
                 raise InputError(f"ModelParams.{name} must be a positive number or null, got {v!r}.")
