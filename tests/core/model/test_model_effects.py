@@ -7,6 +7,7 @@ from scipy.optimize import brentq
 
 from napari_eht_vp.core.errors import InputError
 from napari_eht_vp.core.model import EFFECTS, HORIZONTAL, ModelParams, Network, simulate
+from napari_eht_vp.core.twitch import HillTwitch, TraceTwitch
 
 T = np.arange(60) / 100.0  # one beat (onset 0.1 s, peak ≈ 0.23 s)
 
@@ -275,3 +276,39 @@ def test_anisotropy_changes_transverse_motion(small, base):
     assert perp_max(soft) > 1.2 * perp_max(base) > 1.2**2 * perp_max(stiff)
     # the axial force is carried by the horizontal chain: much less affected
     assert abs(soft.force_uN.max() / base.force_uN.max() - 1) < 0.5
+
+
+def test_weak_region_reduces_local_shortening(small, base):
+    """A Gaussian loss of activation around a point: the elements there shorten less."""
+    h = np.flatnonzero(small.element_kind == HORIZONTAL)
+    c = small.element_midpoints_um()[h[(small.element_row[h] == 1)][3]]
+    r = run(small, regional_contractility={"weak_region": {"center_yx_um": c.tolist(), "sigma_um": 60.0, "depth": 0.8}})
+    mid = small.element_midpoints_um()[h]
+    near = h[np.argmin(np.linalg.norm(mid - c, axis=1))]
+    far = h[np.argmax(np.linalg.norm(mid - c, axis=1))]
+    k = peak(base)
+    assert r.element_active_force_uN[k, near] == pytest.approx(0.2 * base.element_active_force_uN[k, near], rel=1e-9)
+    assert r.element_active_force_uN[k, far] == pytest.approx(base.element_active_force_uN[k, far], rel=1e-3)
+    # its passive spring is compressed less (it shortens less) than in the base model
+    assert r.element_passive_force_uN[k, near] > base.element_passive_force_uN[k, near]
+
+
+class PlainSource:
+    """A tension source without delay support (core.twitch.TensionSource protocol only)."""
+
+    def __init__(self):
+        self.tw = HillTwitch()
+
+    def tension_kPa(self, t_s):
+        return self.tw.tension_kPa(t_s)
+
+
+def test_delay_with_trace_and_plain_tension_sources(small):
+    eff = {"activation_delay": {"slowness_ms_per_mm": 10.0}}
+    a = simulate(small, ModelParams(effects=eff), T)
+    b = simulate(small, ModelParams(twitch=PlainSource(), effects=eff), T)
+    assert np.abs(a.positions_um - b.positions_um).max() < 1e-6
+    tt = np.linspace(0, 1, 1001)
+    tr = TraceTwitch(time_s=tt.tolist(), tension_kPa_values=HillTwitch().tension_kPa(tt).tolist())
+    c = simulate(small, ModelParams(twitch=tr, effects=eff), T)
+    assert np.abs(a.positions_um - c.positions_um).max() < 1e-3 * np.abs(a.displacement_um).max()

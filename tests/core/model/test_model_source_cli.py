@@ -178,3 +178,20 @@ def test_cli_rectangular_and_session(tmp_path):
         _cli(["--session", str(tmp_path / "s.json"), "--rows", "3", "--out", str(out2)])
     with pytest.raises(InputError, match="give --session"):
         _cli(["--rows", "3", "--out", str(out2)])
+
+
+def test_cli_session_with_roi_and_grid(tmp_path):
+    """A session without edited particles: the VP grid is built from its ROI and grid settings."""
+    sess = {"fps": 50.0, "pixel_size_um": 2.0, "roi": [[40, 40], [40, 460], [110, 460], [110, 40]],
+            "grid": {"rows": 4, "cols": 12},
+            "pillars": {"left": [[75, 20]], "right": [[75, 480]], "stiffness_uN_per_um": 2.0}}
+    (tmp_path / "s.json").write_text(json.dumps(sess))
+    assert _cli(["--session", str(tmp_path / "s.json"), "--duration-s", "0.3", "--out", str(tmp_path / "o")]) == 0
+    run = read_run(tmp_path / "o")
+    assert run.tracks.n_tracks == 48 and sorted(set(run.tracks.row)) == [0, 1, 2, 3]
+    assert run.summary["pillar_stiffness_uN_per_um"] == [2.0, 2.0]
+    assert run.summary["pillars"]["left"] == [[75.0, 20.0]]
+    assert run.force.force_uN.max() > 0
+    with pytest.raises(InputError, match="pillar points"):
+        (tmp_path / "bad.json").write_text(json.dumps({**sess, "pillars": {}}))
+        _cli(["--session", str(tmp_path / "bad.json"), "--out", str(tmp_path / "o2")])

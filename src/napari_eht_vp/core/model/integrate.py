@@ -116,11 +116,17 @@ def _tension_kPa(twitch, t: np.ndarray, delay_s: np.ndarray) -> np.ndarray:
         norm_t = tt[:, None] - delay_s[None, :] if np.any(delay_s != delay_s[0]) else (tt - delay_s[0])[:, None]
         base = _hill_tension_at(twitch, norm_t, float(np.max(tt)) if tt.size else 0.0)
         return np.broadcast_to(base, (tt.size, delay_s.size)).copy()
+    def call(tt, dd):
+        try:
+            return twitch.tension_kPa(tt, delay_s=dd)
+        except TypeError:  # a plain TensionSource without delay support: shift the time instead
+            return twitch.tension_kPa(tt - dd)
+
     if np.all(delay_s == delay_s[0]):
-        tv = np.asarray(twitch.tension_kPa(t, delay_s=float(delay_s[0])), float).reshape(t.size)
+        tv = np.asarray(call(t, float(delay_s[0])), float).reshape(t.size)
         return np.repeat(tv[:, None], delay_s.size, axis=1)
-    out = np.asarray(twitch.tension_kPa(t[:, None], delay_s=delay_s[None, :]), float)
-    return out.reshape(t.size, delay_s.size)
+    out = np.asarray(call(t[:, None], delay_s[None, :]), float)
+    return np.broadcast_to(out, (t.size, delay_s.size)).copy()
 
 
 def _check_times(t_s) -> np.ndarray:
