@@ -249,16 +249,19 @@ def _frame_crop(frames, t, box, sigma):
     return ndi.gaussian_filter(img, sigma) if sigma > 0 else img
 
 
-def track_patch_template(frames, center_yx, radius_px: float, reference: int, *, max_disp_px: float = 12.0,
+def track_patch_template(frames, center_yx, radius_px: float, reference: int, *, max_disp_px: float | None = None,
                          sigma_px: float = 0.7, max_iter: int = 40, tol_px: float = 1e-4,
                          order=None) -> np.ndarray:
     """Rigid sub-pixel displacement (T, 2) [dy, dx] px of a disc patch relative to the reference frame.
 
     Robust Gauss–Newton (Huber weights) on translation + brightness offset, cubic-spline
     interpolation; frames are visited outward from the reference with a warm start.
+    ``max_disp_px`` (default max(12 px, radius)) bounds the displacement searched.
     """
     T = int(frames.shape[0])
     shape = tuple(frames.shape[1:3])
+    if max_disp_px is None:
+        max_disp_px = max(12.0, float(radius_px))
     box = _crop_box(center_yx, radius_px, max_disp_px + 4, shape)
     ref = _frame_crop(frames, reference, box, sigma_px)
     pts = disc_points(center_yx, radius_px) - np.array([box[0], box[2]], float)

@@ -28,7 +28,7 @@ from .flow import FlowParams
 from .particles import GridParams, ParticleGrid, make_grid
 from .pillars import (PillarParams, PillarTracks, force_trace, pillar_flow_points, resolve_radius,
                       track_pillars)
-from .roi import check_roi, expand_bbox, roi_bbox, suggest_roi
+from .roi import check_roi, expand_bbox, roi_bbox, roi_mask, suggest_roi
 from .rundir import ForceTrace, RunData, make_summary, write_json, write_run
 from .session import Session
 from .tracking import DOUBTFUL_QUALITY, FlowCache, resolve_reference, track_points
@@ -249,7 +249,8 @@ def run_track(
             progress(done, total)
 
     all_pts = vp if extra is None else np.vstack([vp, extra])
-    res = track_points(frames, all_pts, fp, bbox, reference=ref, progress=flow_progress, cache=cache)
+    mask = roi_mask(roi_poly, shape) if roi_poly is not None else None
+    res = track_points(frames, all_pts, fp, bbox, reference=ref, progress=flow_progress, cache=cache, mask=mask)
     n_vp = vp.shape[0]
     quality = res.quality[:n_vp]
     tracks = Tracks(positions_px=res.positions_px[:, :n_vp], track_id=particles.track_id, row=particles.row,

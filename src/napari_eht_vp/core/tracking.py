@@ -103,6 +103,11 @@ class FlowCache:
         self.mode: str | None = None
         self.reference: int | None = None
         self.flow_params: dict | None = None
+        #: set by track_points when the affine refinement is on: the frames (a reference, not a
+        #: copy), the refinement mask and radius, so that :func:`retrack` refines the same way
+        self.frames = None
+        self.mask = None
+        self.refine_radius_px: float | None = None
 
     # -- lifecycle ---------------------------------------------------------------------
     def allocate(self, n_frames: int, bbox, mode: str, reference: int, flow_params: dict | None = None):
@@ -236,6 +241,94 @@ def _bilinear(img, pts_yx):
     return ndi.map_coordinates(img, [pts_yx[..., 0], pts_yx[..., 1]], order=1, mode="nearest")
 
 
+class _AffineRefiner:
+    """Local affine Lucas–Kanade correction of the flow around each point (reference mode).
+
+    For point n with rest position x0 and patch pixels p (disc of radius R, inside ``mask``),
+    find a translation a and a 2×2 matrix B (and a brightness offset c) minimising, with
+    Huber weights w,
+
+        Σ_p w_p [ I_t(p + u_t(p) + a + B (p − x0)) − I_ref(p) − c ]²,
+
+    i.e. an affine correction of the dense flow u_t that only uses tissue pixels (the ROI).
+    The point moves to x0 + u_t(x0) + a. A correction larger than ``max_step_px`` or one from
+    fewer than 12 usable pixels is rejected (the flow value is kept).
+    """
+
+    def __init__(self, ref_img, local_pts, radius_px, mask=None, max_iter=6, max_step_px=1.0, tol_px=1e-3):
+        self.offs = _disc_offsets(radius_px)
+        self.P = local_pts[:, None, :] + self.offs[None]  # (N, M, 2)
+        coef = ndi.spline_filter(np.asarray(ref_img, np.float64), order=3)
+        self.Iref = ndi.map_coordinates(coef, [self.P[..., 0], self.P[..., 1]], order=3, prefilter=False,
+                                        mode="nearest")
+        h, w = ref_img.shape
+        inside = (self.P[..., 0] >= 0) & (self.P[..., 0] <= h - 1) & (self.P[..., 1] >= 0) & (self.P[..., 1] <= w - 1)
+        if mask is not None:
+            inside &= ndi.map_coordinates(np.asarray(mask, float), [self.P[..., 0], self.P[..., 1]], order=0,
+                                          mode="constant", cval=0.0) > 0.5
+        self.W0 = inside.astype(float)
+        self.usable = self.W0.sum(axis=1) >= 12
+        self.max_iter = int(max_iter)
+        self.max_step = float(max_step_px)
+        self.tol = float(tol_px)
+        std = np.sqrt(np.maximum((self.W0 * (self.Iref - (self.W0 * self.Iref).sum(1, keepdims=True)
+                                              / np.maximum(self.W0.sum(1, keepdims=True), 1)) ** 2).sum(1)
+                                 / np.maximum(self.W0.sum(1), 1), 0))
+        self.ref_std = np.maximum(std, 1e-6 * max(float(np.ptp(ref_img)), 1e-12))
+
+    def __call__(self, img, u_patch):
+        """Correction (N, 2) px and normalised residual ρ (N,) for frame crop ``img`` and the flow
+        sampled at the patch pixels ``u_patch`` (N, M, 2)."""
+        from numpy.linalg import LinAlgError
+
+        N = self.P.shape[0]
+        coef = ndi.spline_filter(np.asarray(img, np.float64), order=3)
+        gyi, gxi = np.gradient(np.asarray(img, np.float64))
+        Q0 = self.P + u_patch
+        D = np.broadcast_to(self.offs[None], self.P.shape)
+        a = np.zeros((N, 7))
+        active = self.usable.copy()
+        r = np.zeros_like(self.Iref)
+        for _ in range(self.max_iter):
+            idx = np.flatnonzero(active)
+            if idx.size == 0:
+                break
+            ai = a[idx]
+            Di = D[idx]
+            Q = Q0[idx] + ai[:, None, 0:2] + np.stack([ai[:, None, 2] * Di[..., 0] + ai[:, None, 3] * Di[..., 1],
+                                                       ai[:, None, 4] * Di[..., 0] + ai[:, None, 5] * Di[..., 1]], -1)
+            yy, xx = Q[..., 0], Q[..., 1]
+            v = ndi.map_coordinates(coef, [yy, xx], order=3, prefilter=False, mode="nearest")
+            gy = ndi.map_coordinates(gyi, [yy, xx], order=1, mode="nearest")
+            gx = ndi.map_coordinates(gxi, [yy, xx], order=1, mode="nearest")
+            W0 = self.W0[idx]
+            ri = v - self.Iref[idx] - ai[:, 6:7]
+            r[idx] = ri
+            dev = np.abs(ri)
+            scale = 1.4826 * np.nanmedian(np.where(W0 > 0, dev, np.nan), axis=1, keepdims=True)
+            k = 1.345 * np.maximum(np.nan_to_num(scale, nan=1.0), 1e-12)
+            w = W0 * np.where(dev <= k, 1.0, k / np.maximum(dev, 1e-300))
+            J = np.stack([gy, gx, gy * Di[..., 0], gy * Di[..., 1], gx * Di[..., 0], gx * Di[..., 1],
+                          -np.ones_like(gy)], -1)
+            H = np.einsum("nmi,nm,nmj->nij", J, w, J)
+            H += 1e-9 * np.trace(H, axis1=1, axis2=2)[:, None, None] * np.eye(7)[None] + 1e-12 * np.eye(7)[None]
+            b = np.einsum("nmi,nm,nm->ni", J, w, ri)
+            try:
+                step = np.linalg.solve(H, b[..., None])[..., 0]
+            except LinAlgError:
+                break
+            a[idx] -= step
+            active[idx[np.hypot(step[:, 0], step[:, 1]) < self.tol]] = False
+        delta = a[:, 0:2].copy()
+        bad = ~self.usable | ~np.isfinite(delta).all(axis=1) | (np.hypot(delta[:, 0], delta[:, 1]) > self.max_step)
+        delta[bad] = 0.0
+        wsum = np.maximum(self.W0.sum(1), 1)
+        rc = np.where(self.W0 > 0, r, 0.0)
+        mean_r = rc.sum(1) / wsum
+        rho = np.sqrt((self.W0 * (rc - mean_r[:, None]) ** 2).sum(1) / wsum) / self.ref_std
+        return delta, rho, bad
+
+
 def track_points(
     frames,
     points_yx,
@@ -247,8 +340,17 @@ def track_points(
     cache: FlowCache | None = None,
     quality: bool = True,
     quality_radius_px: float = 3.0,
+    refine: bool = True,
+    refine_radius_px: float = 12.0,
+    mask=None,
 ) -> PointTracks:
     """Positions of points ``(N, 2)`` [y, x] px (at rest, in the reference frame) in every frame.
+
+    ``refine`` (reference mode only): correct the flow at each point by a local affine
+    Lucas–Kanade fit on a disc of ``refine_radius_px`` restricted to ``mask`` (bool (Y, X) image,
+    e.g. the ROI mask: pixels outside — background across the tissue edge — are ignored), see
+    :class:`_AffineRefiner`. This removes the smoothing bias of the dense flow near the tissue
+    edge and its regularisation bias inside (measured in docs/tracking.md).
 
     ``frames`` is any (T, Y, X) array-like (read frame by frame). ``bbox`` = (y0, y1, x0, x1)
     px is the flow domain (default: the points' bbox + ``flow_params.roi_margin_px``). A
@@ -311,7 +413,22 @@ def track_points(
         floor = 1e-6 * max(float(np.ptp(ref_img)), 1e-12)
         ref_std = np.maximum(ref_std, floor)
 
-    def measure(t, flow_or_none, cur_local):
+    refiner = None
+    if refine and fp.mode == "reference":
+        m_local = None
+        if mask is not None:
+            mk = np.asarray(mask, bool)
+            if mk.shape != (Y, X):
+                raise InputError(f"Refinement mask has shape {mk.shape}, expected the frame shape {(Y, X)}.")
+            m_local = mk[y0:y1, x0:x1]
+        refiner = _AffineRefiner(_crop(frames, r, bbox), local, refine_radius_px, m_local)
+        if cache is not None:
+            cache.frames = frames
+            cache.mask = mask
+            cache.refine_radius_px = float(refine_radius_px)
+    n_refined = np.zeros(N, int)
+
+    def measure(t, flow_or_none, cur_local, delta=None):
         if not quality:
             return
         img = _crop(frames, t, bbox)
@@ -319,6 +436,8 @@ def track_points(
             flat = patch_ref.reshape(-1, 2)
             u = sample_flow(flow_or_none, flat, order=1).reshape(patch_ref.shape)
             target = patch_ref + u
+            if delta is not None:
+                target = target + delta[:, None, :]
         else:
             target = cur_local[:, None, :] + offs[None]
         vals = _bilinear(img, target)
@@ -331,8 +450,15 @@ def track_points(
             if cache is not None and not use_cache:
                 cache.store(t, flow)
             pos[t] = pts + sample_flow(flow, local, order=3)
+            delta = None
+            if t != r and refiner is not None:
+                img = _crop(frames, t, bbox)
+                up = sample_flow(flow, refiner.P.reshape(-1, 2), order=3).reshape(refiner.P.shape)
+                delta, _rho, bad = refiner(img, up)
+                pos[t] += delta
+                n_refined += ~bad
             if t != r:
-                measure(t, flow, None)
+                measure(t, flow, None, delta)
     else:
         cur = local.copy()
         for t, flow in source:
@@ -396,6 +522,9 @@ def track_particles(
     cache: FlowCache | None = None,
     quality: bool = True,
     quality_radius_px: float = 3.0,
+    refine: bool = True,
+    refine_radius_px: float = 12.0,
+    mask=None,
 ) -> Tracks:
     """Track virtual particles through the video; return :class:`Tracks`.
 
@@ -411,7 +540,8 @@ def track_particles(
     bbox : flow domain (y0, y1, x0, x1) px; default points' bbox + margin.
     track_id, row, col : (N,) labels (default 0..N−1 and −1).
     reference : reference frame (overrides ``flow_params.reference_frame``).
-    progress, cache, quality, quality_radius_px : see :func:`track_points`.
+    progress, cache, quality, quality_radius_px, refine, refine_radius_px, mask : see
+        :func:`track_points` (pass the ROI mask as ``mask`` so the refinement ignores background).
     """
     from .particles import ParticleGrid
 
@@ -430,7 +560,8 @@ def track_particles(
 
         raise MetadataError("Tracking needs the pixel size; pass --pixel-size (µm/px) or set it in the session.")
     res = track_points(frames, points_yx, flow_params, bbox, reference=reference, progress=progress, cache=cache,
-                       quality=quality, quality_radius_px=quality_radius_px)
+                       quality=quality, quality_radius_px=quality_radius_px, refine=refine,
+                       refine_radius_px=refine_radius_px, mask=mask)
     N = res.positions_px.shape[1]
     return Tracks(
         positions_px=res.positions_px,
@@ -444,7 +575,9 @@ def track_particles(
 
 def retrack(cache: FlowCache, points_yx) -> np.ndarray:
     """Positions (T, N, 2) px of new/moved points (rest positions in the reference frame)
-    from the flows kept in ``cache`` (no flow is recomputed)."""
+    from the flows kept in ``cache`` (no flow is recomputed). When the run used the affine
+    refinement, the same refinement is applied (it reads the frames the cache refers to), so
+    re-tracked points equal what :func:`track_points` gives for them."""
     from .flow import sample_flow
 
     if cache is None or not cache.complete:
@@ -461,9 +594,18 @@ def retrack(cache: FlowCache, points_yx) -> np.ndarray:
     pos = np.empty((T, pts.shape[0], 2))
     pos[r] = pts
     if cache.mode == "reference":
+        refiner = None
+        if cache.frames is not None and cache.refine_radius_px:
+            m = None if cache.mask is None else np.asarray(cache.mask, bool)[y0:y1, x0:x1]
+            refiner = _AffineRefiner(_crop(cache.frames, r, cache.bbox), local, cache.refine_radius_px, m)
         for t in range(T):
             if t != r:
-                pos[t] = pts + sample_flow(cache.flow(t), local, order=3)
+                flow = cache.flow(t)
+                pos[t] = pts + sample_flow(flow, local, order=3)
+                if refiner is not None:
+                    up = sample_flow(flow, refiner.P.reshape(-1, 2), order=3).reshape(refiner.P.shape)
+                    delta, _rho, _bad = refiner(_crop(cache.frames, t, cache.bbox), up)
+                    pos[t] += delta
         return pos
     cur = local.copy()
     for t in range(r + 1, T):
