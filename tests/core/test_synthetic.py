@@ -420,3 +420,25 @@ def test_numba_kernels_match_numpy_references():
         vy, vx = vy + chi * (d[k, 0] - vy), vx + chi * (d[k, 1] - vx)
     np.testing.assert_allclose(uy, vy, atol=1e-12)
     np.testing.assert_allclose(ux, vx, atol=1e-12)
+
+
+def test_inverse_map_only_needs_to_converge_where_tissue_can_show():
+    class WildBackground(RigidShift):
+        """Rigid 0.4 px shift on the tissue, a folding (non-invertible) field far from it."""
+
+        def __init__(self, params):
+            super().__init__(shift_yx_px=(0.0, 0.4))
+            self.p = params
+
+        def displacement_px(self, y_px, x_px, t_s):
+            y, x = np.broadcast_arrays(np.asarray(y_px, float), np.asarray(x_px, float))
+            far = self.p.tissue_signed_distance_px(y, x) < -30
+            dx = np.where(far, -1.5 * (x - 150.0), 0.4)
+            return np.zeros_like(y), dx
+
+    p = SyntheticParams(shape_yx=(120, 300), n_frames=1, dtype="float32")
+    ref = generate(p, RigidShift()).frames[0]
+    img = generate(p, WildBackground(p)).frames[0]
+    cy, cx = map(int, p.centre_yx)
+    d = _register_patch(ref, img, (cy, cx), half=9)
+    np.testing.assert_allclose(d, [0.0, 0.4], atol=0.002)

@@ -929,23 +929,62 @@ class _Scene:
         return val, alpha
 
 
-def _inverse_map(source: DisplacementSource, y, x, t_s, tol=INVERSE_TOL_PX, max_iter=INVERSE_MAX_ITER):
-    """Reference positions X with X + u(X, t) = (y, x) by fixed-point iteration (px)."""
-    Y = np.array(y, float, copy=True)
-    X = np.array(x, float, copy=True)
+def _inverse_map(source: DisplacementSource, y, x, t_s, tol=INVERSE_TOL_PX, max_iter=INVERSE_MAX_ITER,
+                 relevant: Callable | None = None):
+    """Reference positions X with X + u(X, t) = (y, x) by fixed-point iteration (px).
+
+    Iterates ``X ← x − u(X, t)`` over all points until every update is below ``tol`` (px).
+    If that fails within ``max_iter`` iterations and ``relevant()`` is given (returning a
+    bool mask, shaped like ``y``, of the points whose solution matters, e.g. the pixels that
+    can show tissue), only the relevant points must have converged (the others are returned
+    at −1e9 px, far outside any tissue); otherwise :class:`InputError` is raised.
+    Returns (Y, X, iterations).
+    """
+    y = np.asarray(y, float)
+    x = np.asarray(x, float)
+    Y = y.copy()
+    X = x.copy()
+    err = np.inf
+    upd = None
     for it in range(max_iter):
         dy, dx = source.displacement_px(Y, X, t_s)
         Yn = y - dy
         Xn = x - dx
-        err = max(float(np.max(np.abs(Yn - Y))) if Y.size else 0.0, float(np.max(np.abs(Xn - X))) if X.size else 0.0)
+        upd = np.maximum(np.abs(Yn - Y), np.abs(Xn - X))
+        err = float(upd.max()) if upd.size else 0.0
         Y, X = Yn, Xn
         if err < tol:
             return Y, X, it + 1
+    if relevant is not None and upd is not None:
+        unconverged = upd >= tol
+        bad = unconverged & np.asarray(relevant(), bool)
+        if not bad.any():
+            # irrelevant, unconverged points: send them far outside the scene (tissue alpha 0)
+            Y[unconverged] = -1e9
+            X[unconverged] = -1e9
+            return Y, X, max_iter
+        err = float(upd[bad].max())
     raise InputError(
         f"synthetic: the inverse map did not converge at t = {t_s:.4f} s (last update {err:.2e} px after "
         f"{max_iter} iterations); the displacement gradient is too large (≥ 1 means folding). "
         "Reduce the displacement amplitude."
     )
+
+
+def _can_show_tissue(scene: _Scene, source: DisplacementSource, yb, xb, t_s) -> np.ndarray:
+    """Bool mask of the pixels (reference-frame positions ``yb, xb`` after removing the
+    global shift) that can show tissue at time t: within 14 edge widths + 1.5 D + 2 px of
+    the rest outline, D = the largest tissue displacement at t (sampled every 3 px)."""
+    p = scene.p
+    samples = scene.cache.get("tissue_samples")
+    if samples is None:
+        yy, xx = np.mgrid[0: p.shape_yx[0]: 3, 0: p.shape_yx[1]: 3].astype(float)
+        m = p.tissue_signed_distance_px(yy, xx) > -2.0
+        samples = (yy[m], xx[m])
+        scene.cache["tissue_samples"] = samples
+    dy, dx = source.displacement_px(samples[0], samples[1], t_s)
+    D = float(np.max(np.hypot(dy, dx))) if np.size(dy) else 0.0
+    return p.tissue_signed_distance_px(yb, xb) > -(14.0 * p.edge_softness_px + 1.5 * D + 2.0)
 
 
 def render_frame(scene: _Scene, source: DisplacementSource, t_s: float, stats: dict | None = None) -> np.ndarray:
@@ -962,8 +1001,8 @@ def render_frame(scene: _Scene, source: DisplacementSource, t_s: float, stats: d
     else:
         img = scene.background(yb, xb)
         scene.cache["background"] = (key, img.copy())
-    # tissue: inverse map only where the tissue can be (bounding box of the outline + motion)
-    Yr, Xr, n_it = _inverse_map(source, yb, xb, t_s)
+    # tissue: inverse map of every pixel (only pixels that can show tissue must converge)
+    Yr, Xr, n_it = _inverse_map(source, yb, xb, t_s, relevant=lambda: _can_show_tissue(scene, source, yb, xb, t_s))
     tv, ta = scene.tissue(Yr, Xr)
     img = img * (1 - ta) + tv * ta
     # pillar tops: rigid
