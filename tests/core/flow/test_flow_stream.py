@@ -179,3 +179,20 @@ def test_choose_reference_without_beats(texture):
         warnings.simplefilter("error", RestFrameWarning)
         ref, info = choose_reference_frame(frames)
     assert 0 <= ref < 12 and not info["active"]
+
+
+def test_warm_start_falls_back_on_large_jumps(synth, texture):
+    # a twitch of 4 frames: ~6 px change between neighbouring frames, beyond what the finest
+    # warm-start levels can recover; the residual check redoes those frames (full pyramid /
+    # cold) and every frame stays accurate
+    from conftest import beat_amplitude, render_sequence
+    shape = (96, 448)
+    amp = beat_amplitude(8, [2], 4, 12.0)
+    frames = render_sequence(texture, shape, amp)
+    info = {}
+    flows = dict(iter_flows(frames, FlowParams(), reference=0, info=info))
+    errs = [synth.epe_stats(flows[t], synth.true_flow(synth.contraction_motion(shape, amp[t]), shape))[0]
+            for t in range(8)]
+    print(f"large jumps: restarts at {info.get('restarts')}, RMS EPE per frame {np.round(errs, 4).tolist()}")
+    assert info.get("restarts")
+    assert max(errs) < 0.03

@@ -121,7 +121,10 @@ def _value_range(img, params: FlowParams):
 #: a warm-started TV-L1 solve is redone (full pyramid from the same initial flow, then cold)
 #: when its mean data residual exceeds FALLBACK_MEAN × the neighbouring frame's + 0.05, or its
 #: 99th percentile exceeds FALLBACK_P99 × the neighbour's + 0.5 (0–255 units): a localised
-#: failure (a region locked onto a wrong minimum) shows up in the tail of the residual
+#: failure (a region locked onto a wrong minimum) shows up in the tail of the residual. On
+#: real recordings the residual also grows naturally at the onset of a twitch (appearance
+#: changes), by up to ~1.9× per frame in the tail, so a few frames per beat are re-solved
+#: needlessly (2 of 29 on the real example recording); the lower residual is kept either way.
 FALLBACK_MEAN = 1.25
 FALLBACK_P99 = 1.5
 
