@@ -373,3 +373,9 @@ def test_write_tiff_streams_lazy_frames_and_converts_dtypes(tmp_path):
     with pytest.raises(InputError, match="outside"):
         write_tiff(tmp_path / "neg.tif", -frames.astype(np.int32) - 1)
     assert not (tmp_path / "neg.tif").exists()
+
+
+def test_imagej_finterval_time_unit(tmp_path):
+    p = tmp_path / "ms.tif"
+    tifffile.imwrite(p, _frames(), imagej=True, metadata={"axes": "TYX", "finterval": 20.0, "tunit": "ms"})
+    assert read_video(p).fps == pytest.approx(50.0)

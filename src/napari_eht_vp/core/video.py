@@ -19,7 +19,8 @@ Physical metadata
 -----------------
 ``fps`` (frames/s) and ``pixel_size_um`` (µm/px) are taken, in that order of preference, from
 
-* ImageJ metadata: ``finterval`` (s per frame) or ``fps``; pixel size from the TIFF
+* ImageJ metadata: ``finterval`` (time per frame, in ``tunit``, default s) or else ImageJ's
+  ``fps`` (its animation rate; ImageJ sets it from AVI files); pixel size from the TIFF
   ``XResolution`` tag (pixels per unit) and the ImageJ ``unit`` (``micron``, ``µm``, ``um``,
   ``\\u00B5m``, ``mm``, ``nm``, ``cm``, ``m``, ``inch``),
 * OME-XML: ``Pixels@TimeIncrement`` (+ ``TimeIncrementUnit``), or the mean spacing of the
@@ -357,10 +358,14 @@ class Video:
 # TIFF
 # ----------------------------------------------------------------------------------------
 def _imagej_fps(ij: dict) -> float | None:
+    """Frame rate (frames/s) from ImageJ metadata: ``finterval`` in ``tunit`` (default s),
+    else ImageJ's ``fps`` (its animation rate, which ImageJ sets from AVI files)."""
     fi = ij.get("finterval")
+    tunit = str(ij.get("tunit", "sec") or "sec").strip().lower().replace("μ", "µ")
+    f = _TIME_UNIT_TO_S.get(tunit)
     try:
-        if fi is not None and float(fi) > 0:
-            return 1.0 / float(fi)
+        if fi is not None and float(fi) > 0 and f is not None:
+            return 1.0 / (float(fi) * f)
     except (TypeError, ValueError):
         pass
     fps = ij.get("fps")
