@@ -195,3 +195,22 @@ def test_cli_session_with_roi_and_grid(tmp_path):
     with pytest.raises(InputError, match="pillar points"):
         (tmp_path / "bad.json").write_text(json.dumps({**sess, "pillars": {}}))
         _cli(["--session", str(tmp_path / "bad.json"), "--out", str(tmp_path / "o2")])
+
+
+def test_subsampled_grid_stays_connected():
+    """Keeping every other column (as the fitter's grid subsampling does) must not break the
+    chains: neighbours are the next existing column; a single deleted node stays a hole."""
+    full = Network.rectangular(3, 9, 400.0, 90.0)
+    keep = full.col % 2 == 0
+    sub = Network.from_grid(full.positions_um[keep], full.row[keep], full.col[keep],
+                            pillar_left_um=full.pillar_left_um, pillar_right_um=full.pillar_right_um)
+    compact = Network.from_grid(full.positions_um[keep], full.row[keep], full.col[keep] // 2,
+                                pillar_left_um=full.pillar_left_um, pillar_right_um=full.pillar_right_um)
+    assert np.sum(sub.element_kind == 0) == 3 * 4
+    assert sub.n_elements == compact.n_elements
+    assert np.allclose(np.sort(sub.rest_length_um), np.sort(compact.rest_length_um))
+    assert np.allclose(np.sort(sub.width_um), np.sort(compact.width_um))
+    t = np.arange(30) / 100.0
+    a, b = simulate(sub, ModelParams(), t), simulate(compact, ModelParams(), t)
+    assert np.allclose(a.force_uN, b.force_uN, rtol=1e-9, atol=1e-12)
+    assert set(sub.col) == {0, 2, 4, 6, 8}  # original indices are kept for the output

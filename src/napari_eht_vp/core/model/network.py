@@ -157,7 +157,9 @@ class Network:
         Parameters
         ----------
         positions_um : (N, 2) rest positions (y, x) µm.
-        row, col : (N,) integer grid indices (holes allowed, duplicates not).
+        row, col : (N,) integer grid indices (holes allowed, duplicates not). Rows/columns that
+            hold no node at all (a subsampled grid, e.g. columns 0, 2, 4, …) are skipped, i.e.
+            neighbours are the next existing row/column; single missing nodes stay holes.
         axis_yx : (2,) tissue axis; default: from the pillars.
         pillar_left_um, pillar_right_um : (2,) pillar-top rest positions (µm); required.
         node_id : (N,) identifiers (default 0..N-1).
@@ -193,26 +195,32 @@ class Network:
         perp = perpendicular(axis)
         node_id = np.arange(n) if node_id is None else np.asarray(node_id).reshape(n).astype(int)
 
-        # lookup table (row, col) -> node index
-        R, C = int(row.max()) + 1, int(col.max()) + 1
+        # grid rows/columns without any node (e.g. a subsampled grid) are skipped: neighbours are
+        # the next *existing* row/column; single missing nodes remain holes
+        row_u, row_c = np.unique(row, return_inverse=True)
+        col_u, col_c = np.unique(col, return_inverse=True)
+        row_c = row_c.reshape(-1)
+        col_c = col_c.reshape(-1)
+        # lookup table (compact row, compact col) -> node index
+        R, C = int(row_u.size), int(col_u.size)
         table = np.full((R, C), -1, dtype=int)
-        flat = row * C + col
+        flat = row_c * C + col_c
         if np.unique(flat).size != n:
             raise InputError("Network: two nodes share the same (row, col); each grid cell holds one particle.")
-        table[row, col] = np.arange(n)
+        table[row_c, col_c] = np.arange(n)
 
         mid = 0.5 * (pl + pr)
         a_coord = (pos - mid) @ axis
         p_coord = (pos - mid) @ perp
 
-        # per-row perpendicular coordinate and width share, per-column axial share
-        rows_present = np.unique(row)
-        row_p = np.array([p_coord[row == r].mean() for r in rows_present])
+        # per-row perpendicular coordinate and width share, per-column axial share (compact indices)
+        rows_present = np.arange(R)
+        row_p = np.bincount(row_c, weights=p_coord, minlength=R) / np.bincount(row_c, minlength=R)
         order = np.argsort(row_p)
         rank_of_row = np.full(R, -1)
         rank_of_row[rows_present[order]] = np.arange(rows_present.size)
-        cols_present = np.unique(col)
-        col_a = np.array([a_coord[col == c].mean() for c in cols_present])
+        cols_present = np.arange(C)
+        col_a = np.bincount(col_c, weights=a_coord, minlength=C) / np.bincount(col_c, minlength=C)
         corder = np.argsort(col_a)
         col_share = np.full(C, np.nan)
         col_share[cols_present[corder]] = _shares(col_a[corder])
@@ -250,14 +258,14 @@ class Network:
         # connectors: first / last existing node of every row
         first, last = [], []
         for r in rows_present:
-            idx = np.flatnonzero(row == r)
+            idx = np.flatnonzero(row_c == r)
             first.append(idx[np.argmin(a_coord[idx])])
             last.append(idx[np.argmax(a_coord[idx])])
         first, last = np.array(first), np.array(last)
         ei += [first, last]
         ej += [np.full(first.size, n), np.full(last.size, n + 1)]
         kind += [np.full(first.size, CONNECTOR), np.full(last.size, CONNECTOR)]
-        erow += [row[first], row[last]]
+        erow += [row_c[first], row_c[last]]
 
         ei = np.concatenate(ei).astype(int)
         ej = np.concatenate(ej).astype(int)
@@ -273,7 +281,7 @@ class Network:
         h = (kind == HORIZONTAL) | (kind == CONNECTOR)
         width[h] = row_share[erow[h]]
         v = kind == VERTICAL
-        width[v] = col_share[col[ei[v]]]
+        width[v] = col_share[col_c[ei[v]]]
         dg = kind == DIAGONAL
         dx = np.abs(d[dg] @ axis)
         dy = np.abs(d[dg] @ perp)
@@ -282,7 +290,7 @@ class Network:
         return cls(
             positions_um=pos, row=row, col=col, node_id=node_id, axis_yx=axis,
             pillar_left_um=pl, pillar_right_um=pr, element_i=ei, element_j=ej, element_kind=kind,
-            element_row=erow, element_rank=rank_of_row[erow], rest_length_um=L0, width_um=width,
+            element_row=row_u[erow], element_rank=rank_of_row[erow], rest_length_um=L0, width_um=width,
         )
 
     @classmethod
