@@ -214,3 +214,24 @@ def test_error_control_meets_rtol(strip, order):
     assert err < 1e-3
     assert r.info["error_estimate_um"] <= 1e-3 * np.abs(r.displacement_um).max()
     assert r.params.rtol == 1e-3 and r.time_s.size == t.size
+
+
+def test_kernel_hands_over_to_scipy_stepper_mid_run(strip, monkeypatch):
+    """When the compiled kernel stops (non-positive pivot / Newton failure) at some step, the scipy
+    stepper continues from the kernel's state and history; the result is unchanged."""
+    from napari_eht_vp.core.model import integrate
+
+    t = np.arange(41) / 100.0
+    ref = simulate(strip, ModelParams(), t)
+    real = integrate.implicit_run
+
+    def stops_at_50(steps, *args):
+        args = list(args)
+        rc = real(steps[:51], *args)  # run the first 50 steps only
+        assert rc == -1
+        return 50
+
+    monkeypatch.setattr(integrate, "implicit_run", stops_at_50)
+    r = simulate(strip, ModelParams(), t)
+    assert r.info["fallback_at_step"] == 50
+    assert np.abs(r.positions_um - ref.positions_um).max() < 1e-8
