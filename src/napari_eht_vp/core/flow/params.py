@@ -23,14 +23,21 @@ with both images linearly rescaled to the range 0–255 (``normalization="minmax
   ``normalization="none"`` (OpenCV does not stretch the intensities).
 * **scikit-image** ``skimage.registration.optical_flow_tvl1(reference, moving,
   attachment=..., tightness=..., num_warp=..., num_iter=..., tol=..., prefilter=...)``
-  works on images scaled to 0–1 and minimises ``∫ |∇u| + attachment·|ρ|`` with
-  ρ computed on those 0–1 images. Rescaling intensities by a factor s multiplies ρ by s,
-  so the same energy minimiser is obtained with ``attachment = λ · 255``: the study's
-  λ = 0.1 corresponds to ``attachment ≈ 25.5`` (scikit-image's default 15 is λ ≈ 0.059).
-  Passing ``attachment=0.1`` is **wrong** (255× too little data weight: nearly zero flow).
-  ``tightness`` is θ (the coupling weight 1/θ in ZPB notation: scikit-image's
-  ``tightness=0.3`` ↔ θ = 0.3); scikit-image uses a 0.5 scale step (``zoom_factor=0.5``)
-  and stops at ~16 px, bilinear warps, no median filter.
+  converts the images with ``img_as_float`` (uint8/255, uint16/65535, floats unchanged) and
+  minimises ``Σ |∇u| + attachment·|ρ|`` with ρ in those units (its thresholding step uses
+  attachment·tightness where ours uses λθ). Scaling both images by s scales ρ and ∇I by s,
+  which leaves the minimiser unchanged iff the data weight is divided by s. Hence, for
+  images spanning a range R in scikit-image's units (R = 1 for images stretched to 0–1)::
+
+      attachment = λ · 255 / R          tightness = θ   (its dt = 0.25 is our τ in 2-D)
+
+  The study's λ = 0.1 is ``attachment ≈ 25.5`` on 0–1 images (scikit-image's default 15 is
+  λ ≈ 0.059). Passing ``attachment=0.1`` is **wrong**: 255× too little data weight (verified
+  in ``tests/core/flow/test_flow_skimage_mapping.py``: 0.87 px RMS error on a 3 px bump vs
+  0.067 px with attachment 25.5). scikit-image also uses a 0.5 scale step down to ~16 px,
+  bilinear warps, a fixed iteration count and no median filter.
+
+See ``docs/optical_flow.md`` for the derivation, the algorithm and measured accuracy.
 """
 
 from __future__ import annotations
@@ -75,7 +82,9 @@ class TVL1Params(Params):
         Coupling weight between the two sub-problems (small = tight coupling).
     n_scales : int
         Number of pyramid levels (the study: 5, OpenCV default). With ``zoom_factor=0.8``
-        five levels reach 0.8⁴ ≈ 0.41 of the full resolution.
+        five levels reach 0.8⁴ ≈ 0.41 of the full resolution, so a cold start recovers
+        displacements of ~5 px on fine texture; :func:`iter_flows` follows larger ones through
+        warm starts. Levels smaller than 16 px are dropped.
     zoom_factor : float
         Scale step between pyramid levels, in (0, 1) (OpenCV ``scaleStep`` 0.8; IPOL and
         scikit-image use 0.5).
@@ -89,9 +98,11 @@ class TVL1Params(Params):
     median_filtering : bool
         5×5 median filter of the flow after each warp (as OpenCV does); removes outliers.
     presmooth_sigma : float
-        Gaussian σ (px) applied to both images at the finest scale before building the pyramid
-        (IPOL uses 0.8; 0 disables). The coarser levels are smoothed with
-        σ = 0.6·sqrt(1/zoom² − 1) before each downsampling (IPOL).
+        Gaussian σ (px) applied to both images at the finest scale before building the pyramid.
+        Default 0 (off): smoothing does not commute with a non-rigid warp and doubled the error
+        at 10–15 px contractions in our tests; IPOL uses 0.8 (slightly better with strong
+        noise). The coarser levels are always smoothed with σ = 0.6·sqrt(1/zoom² − 1) before
+        each downsampling (IPOL).
     normalization : str
         ``"minmax"``: rescale both images linearly to 0–255 with their joint min/max (or the
         reference frame's range in :func:`iter_flows`), as IPOL does; ``"none"``: use the
@@ -101,6 +112,14 @@ class TVL1Params(Params):
         ``warm_n_scales`` levels are solved (1 = full resolution only).
     warm_n_warps : int
         Warps per scale used with a warm start.
+
+    Notes
+    -----
+    Reproduce the study ("TV-L1, λ = 0.1, 5 scales", OpenCV parametrisation) with the
+    defaults. OpenCV-contrib: ``DualTVL1OpticalFlow_create(tau=0.25, lambda_=0.1, theta=0.3,
+    nscales=5, warps=5, epsilon=0.01, scaleStep=0.8, medianFiltering=5)`` on 0–255 images.
+    scikit-image: ``optical_flow_tvl1(I0/255, I1/255, attachment=25.5, tightness=0.3)`` on
+    images stretched to 0–255 first (``attachment = 255·λ``; not 0.1).
     """
 
     tau: float = 0.25
