@@ -269,7 +269,7 @@ class _Implicit:
 def _band(network: Network):
     """Node → DOF numbering and half-bandwidth of the network (cached on the network)."""
     cache = network.__dict__.setdefault("_cache", {})
-    key = ("band", network.n_nodes, network.n_elements)
+    key = ("band", network.n_nodes, hash(network.element_i.tobytes()), hash(network.element_j.tobytes()))
     if key not in cache:
         M = network.n_nodes + 2
         ax, pp = network.local_coordinates(network.all_positions_um)
