@@ -100,8 +100,9 @@ def main(argv=None):
     viewer.dims.current_step = (int(np.argmax(track.plot.force.force_uN)), *viewer.dims.current_step[1:])
     viewer.layers.selection.active = viewer.layers["VP tracks"]
     points.visible = False
-    viewer.scene.camera.center = (400.0, 520.0)  # µm: the tissue near the left pillar
-    viewer.scene.camera.zoom = 2.6
+    viewer.reset_view()
+    viewer.scene.camera.zoom = viewer.scene.camera.zoom * 4.0  # motion is ~1-2 px: zoom in
+    viewer.scene.camera.center = (400.0, 620.0)  # µm: the tissue near the left pillar
     _save(viewer, app, out / "track.png")
     points.visible = True
     viewer.reset_view()

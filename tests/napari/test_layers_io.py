@@ -153,3 +153,33 @@ def test_reader_opens_run_folder(tmp_path):
     assert kind == "tracks"
     assert kwargs["metadata"]["eht_vp"]["run_dir"] == str(run)
     np.testing.assert_allclose(data[:, 2:], L.tracks_layer_data(tr)[0][:, 2:], atol=1e-5)
+
+
+def test_reader_opens_avi_and_frame_folder(tmp_path, textured_movie):
+    import cv2
+
+    frames, _ = textured_movie
+    f8 = (frames / 65535 * 255).astype(np.uint8)
+    avi = tmp_path / "movie.avi"
+    vw = cv2.VideoWriter(str(avi), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (f8.shape[2], f8.shape[1]), isColor=False)
+    for fr in f8:
+        vw.write(fr)
+    vw.release()
+    reader = get_reader(str(avi))
+    assert reader is not None
+    [(data, kwargs, kind)] = reader(str(avi))
+    assert kind == "image" and data.shape == frames.shape
+    assert kwargs["metadata"]["eht_vp"]["fps"] == pytest.approx(30.0)
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    import tifffile
+
+    for i, fr in enumerate(frames):
+        tifffile.imwrite(folder / f"frame_{i:03d}.tif", fr)
+    reader = get_reader(str(folder))
+    [(data, kwargs, kind)] = reader(str(folder))
+    assert data.shape == frames.shape
+    np.testing.assert_array_equal(np.asarray(data[4]), frames[4])
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert get_reader(str(empty)) is None

@@ -187,3 +187,36 @@ def test_closing_the_widget_stops_its_worker(viewer_sample, qtbot, rec):
     qtbot.waitUntil(lambda: worker.abort_requested or not track.runner.running, timeout=5000)
     qtbot.waitUntil(lambda: not track.runner.running, timeout=60000)
     assert track.runner.last_state == "cancelled"
+
+
+def test_widgets_from_the_plugins_menu(make_napari_viewer):
+    viewer = make_napari_viewer()
+    from napari_eht_vp._napari.widgets.fit import FitWidget
+    from napari_eht_vp._napari.widgets.model import ModelWidget
+    from napari_eht_vp._napari.widgets.setup import SetupWidget
+    from napari_eht_vp._napari.widgets.track import TrackWidget
+
+    for name, cls in (("1. Setup", SetupWidget), ("2. Track", TrackWidget), ("3. Model", ModelWidget),
+                      ("4. Fit and diagnose", FitWidget)):
+        dock, widget = viewer.window.add_plugin_dock_widget("napari-eht-vp", name)
+        assert isinstance(widget, cls)
+
+
+def test_closing_the_viewer_stops_a_running_worker(make_napari_viewer, qtbot, rec):
+    from napari_eht_vp._napari.sample_data import sample_layers
+    from napari_eht_vp._napari.widgets.track import TrackWidget
+
+    viewer = make_napari_viewer()
+    for data, kwargs, kind in sample_layers(rec):
+        getattr(viewer, f"add_{kind}")(data, **kwargs)
+    _setup(viewer, qtbot, rec, rows=2, cols=4)
+    dock, track = viewer.window.add_plugin_dock_widget("napari-eht-vp", "2. Track")
+    track.flow_form.editor("method").setCurrentIndex(track.flow_form.editor("method").findData("tvl1"))
+    worker = track.run()
+    qtbot.waitUntil(lambda: track.runner.bar.maximum() > 0, timeout=60000)
+    cancel_flag = track.runner._holder["cancel"]
+    done = []
+    worker.finished.connect(lambda: done.append(1))
+    viewer.close()
+    assert cancel_flag.is_set()
+    qtbot.waitUntil(lambda: bool(done), timeout=60000)

@@ -434,6 +434,12 @@ class TaskRunner(QWidget):
         outcome: dict = {}
 
         def finished():
+            try:
+                _finished()
+            except RuntimeError:  # the widget was deleted meanwhile (viewer closed)
+                pass
+
+        def _finished():
             if self.worker is not worker:  # a stale worker (already handled)
                 return
             self._finish()

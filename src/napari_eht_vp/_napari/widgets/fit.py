@@ -96,8 +96,8 @@ def write_report_task(report, out_dir, progress=None):
 class FitWidget(WorkflowWidget):
     """Closed-loop fit and diagnosis with a step table, residual vectors and a residual map."""
 
-    COLUMNS = (("step", "step"), ("chosen", "effect added"), ("train", "RMS train (µm)"),
-               ("heldout", "RMS held-out (µm)"))
+    COLUMNS = (("step", "step"), ("chosen", "effect added"), ("train", "train RMS (µm)"),
+               ("heldout", "held-out RMS (µm)"))
 
     def __init__(self, napari_viewer, parent=None):
         super().__init__(napari_viewer, parent)
@@ -105,7 +105,8 @@ class FitWidget(WorkflowWidget):
         from ...core.fit import DiagnoseOptions, FitOptions
 
         self.tracks_picker = LayerPicker(napari_viewer, nl.Tracks, role="tracks")
-        self.fit_form = ParamsForm(FitOptions(), advanced=("fit_hill", "max_nfev", "E_kPa_fixed", "heldout"),
+        self.fit_form = ParamsForm(FitOptions(), advanced=tuple(f for f in FitOptions.__dataclass_fields__
+                                                                 if f not in ("max_rows", "max_cols")),
                                    units={"E_kPa_fixed": "kPa"}, ranges={"max_rows": (1, 1000), "max_cols": (1, 1000)},
                                    title_advanced="Advanced fit options")
         for name in ("max_rows", "max_cols"):
@@ -124,9 +125,11 @@ class FitWidget(WorkflowWidget):
         self.table = QTableWidget(0, len(self.COLUMNS))
         self.table.setHorizontalHeaderLabels([c[1] for c in self.COLUMNS])
         self.table.setEditTriggers(QAbstractItemView.EditTrigger.NoEditTriggers)
-        self.table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.ResizeToContents)
-        self.table.horizontalHeader().setStretchLastSection(True)
+        header = self.table.horizontalHeader()
+        header.setSectionResizeMode(QHeaderView.ResizeMode.Stretch)
+        header.setSectionResizeMode(0, QHeaderView.ResizeMode.ResizeToContents)
         self.table.verticalHeader().setVisible(False)
+        self.table.setWordWrap(False)
         self.table.setMinimumHeight(120)
         from matplotlib.backends.backend_qtagg import FigureCanvasQTAgg
         from matplotlib.figure import Figure

@@ -22,6 +22,8 @@ MODEL_UNITS = {
     "dt_s": "s", "max_dt_s": "s",
     "twitch": {"peak_kPa": "kPa", "rate_hz": "Hz", "onset_s": "s", "rise_s": "s", "decay_s": "s"},
 }
+#: model parameters shown at the top; all others are in the collapsed sections
+MODEL_PRIMARY = ("E_kPa", "thickness_um", "gamma_uN_s_per_um", "pillar_k_uN_per_um")
 MODEL_LABELS = {
     "E_kPa": "Young's modulus E", "thickness_um": "thickness", "gamma_uN_s_per_um": "node drag γ",
     "gamma_pillar_uN_s_per_um": "pillar drag", "pillar_k_uN_per_um": "pillar stiffness",
@@ -69,8 +71,7 @@ class ModelWidget(WorkflowWidget):
         self.form = ParamsForm(
             ModelParams(), units=MODEL_UNITS, labels=MODEL_LABELS,
             choices={"integrator": ["implicit", "explicit"], "implicit_order": [2, 1]},
-            advanced=("gamma_pillar_uN_s_per_um", "pillar_k_right_uN_per_um", "activation_scale_rows",
-                      "dashpot_eta_kPa_s", "integrator", "implicit_order", "dt_s", "max_dt_s", "effects", "twitch"),
+            advanced=tuple(f for f in ModelParams.__dataclass_fields__ if f not in MODEL_PRIMARY),
             ranges={"E_kPa": (1e-6, 1e7), "thickness_um": (1e-3, 1e5), "gamma_uN_s_per_um": (1e-9, 1e6),
                     "pillar_k_uN_per_um": (1e-6, 1e6), "max_dt_s": (1e-7, 10)},
             title_advanced="Advanced: effects, integrator",
@@ -171,13 +172,14 @@ class ModelWidget(WorkflowWidget):
             ax_f.plot(mf.time_s, mf.force_uN, color="#e8e8e8", lw=1.4, label="measured")
         ax_f.plot(sf.time_s, sf.force_uN, color=L.MODEL_COLOR, lw=1.2, ls="--", label="model")
         ax_f.set_ylabel("force (µN)", fontsize=8)
+        # mean |∥ displacement|: the two halves of the tissue move in opposite directions
         mt = run.tracks
-        par_m = np.median(mt.split(mt.displacement_um)[0], axis=1)
+        par_m = np.mean(np.abs(mt.split(mt.displacement_um)[0]), axis=1)
         st = result["tracks"]
-        par_s = np.median(st.split(st.displacement_um)[0], axis=1)
-        ax_d.plot(mt.time_s, par_m, color="#00e5ff", lw=1.2, label="measured (median)")
-        ax_d.plot(st.time_s, par_s, color=L.MODEL_COLOR, lw=1.2, ls="--", label="model (median)")
-        ax_d.set_ylabel("∥ disp. (µm)", fontsize=8)
+        par_s = np.mean(np.abs(st.split(st.displacement_um)[0]), axis=1)
+        ax_d.plot(mt.time_s, par_m, color="#00e5ff", lw=1.2, label="measured")
+        ax_d.plot(st.time_s, par_s, color=L.MODEL_COLOR, lw=1.2, ls="--", label="model")
+        ax_d.set_ylabel("mean |∥ disp.| (µm)", fontsize=8)
         ax_d.set_xlabel("time (s)")
         for ax in self.axes:
             ax.legend(fontsize=6.5, loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=2, frameon=False,

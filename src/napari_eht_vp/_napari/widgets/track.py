@@ -95,7 +95,7 @@ class TrackWidget(WorkflowWidget):
         self.flow_form = ParamsForm(
             FlowParams(), choices={"method": list(METHODS), "mode": list(MODES),
                                    "dis": {"preset": list(DIS_PRESETS)}},
-            advanced=("tvl1", "dis", "farneback", "reference_frame", "roi_margin_px", "mode"),
+            advanced=tuple(f for f in FlowParams.__dataclass_fields__ if f != "method"),
             units={"roi_margin_px": "px"}, labels={"roi_margin_px": "ROI margin", "reference_frame": "rest frame",
                                                    "method": "flow method"},
             ranges={"reference_frame": (0, 10_000_000), "roi_margin_px": (0, 10_000)},
@@ -415,6 +415,7 @@ class TrackWidget(WorkflowWidget):
 
 def _replace_tracks(layer, data, kwargs):
     """Set data first (resets features), then features and colouring."""
+    layer.color_by = "track_id"  # always present: avoids a warning while features are reset
     layer.data = data
     layer.features = kwargs["features"]
     layer.metadata = kwargs["metadata"]
