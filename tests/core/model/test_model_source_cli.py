@@ -40,6 +40,8 @@ def test_network_source_renders_and_truth_matches_simulation(synth, source):
     assert np.abs(rec.truth.pillar_deflection_px - sim.mechanical_pillar_displacement_um / px).max() < 1e-12
     assert np.allclose(rec.truth.global_shift_px[:, 1], 40.0 / px * synth.time_s)
     f = rec.truth.force_uN(sim.stiffness_left_uN_per_um, sim.stiffness_right_uN_per_um)
+    tr = source.truth
+    assert np.allclose(tr["node_positions_px"], sim.positions_um / px) and np.allclose(tr["force_left_uN"], f.force_left_uN)
     assert np.allclose(f.force_left_uN, sim.mechanical_force_left_uN, atol=1e-9)
     # the rendered tissue moves: frames differ inside the tissue
     mask = synth.tissue_mask()

@@ -20,7 +20,7 @@ displacements are turned into a dense field:
 The pillar tops move with the simulated pillar nodes; ``rigid_drift`` becomes
 ``global_shift_px`` (and is excluded from the tissue and pillar displacements, as the protocol
 requires). Ground truth: :attr:`sim_result` (a :class:`SimResult`), :attr:`network`,
-:meth:`truth` (node trajectories in px/µm and pillar forces).
+:attr:`truth` (node trajectories in px/µm and pillar forces).
 """
 
 from __future__ import annotations
@@ -191,6 +191,7 @@ class NetworkSource:
         return v * (float(t_s) - float(self.time_s[0]))
 
     # ------------------------------------------------------------------ ground truth
+    @property
     def truth(self) -> dict:
         """Node trajectories (px and µm, incl. drift), rest positions and pillar forces."""
         r = self.sim_result
@@ -210,7 +211,7 @@ class NetworkSource:
     def describe(self) -> dict:
         """JSON-serialisable description: model parameters, effects, grid, node/pillar truth."""
         r = self.sim_result
-        tr = self.truth()
+        tr = self.truth
         return {
             "name": "NetworkSource",
             "model": self.model_params.to_dict(),
