@@ -14,13 +14,43 @@ from napari_eht_vp.core.rundir import ForceTrace, RunData, make_summary
 from napari_eht_vp.core.twitch import HillTwitch
 
 PIXEL_UM = 2.0
+
+
+class GammaTwitch:
+    """Periodic shifted-gamma twitch a·s^(k−1)·e^(−s/θ) (peak ``peak_kPa``): a different curve
+    family from the fitted Hill twitch (the hiMCES-like shape of DESIGN.md §5)."""
+
+    def __init__(self, peak_kPa=2.0, rate_hz=1.0, onset_s=0.12, k=4.0, theta_s=0.045):
+        self.peak_kPa, self.rate_hz, self.onset_s, self.k, self.theta = peak_kPa, rate_hz, onset_s, k, theta_s
+        self._s_peak = (k - 1) * theta_s
+
+    def _shape(self, s):
+        s = np.clip(s, 0.0, None)
+        x = s / self._s_peak
+        return np.where(s > 0, x ** (self.k - 1) * np.exp(-(self.k - 1) * (x - 1)), 0.0)
+
+    def tension_kPa(self, t_s, delay_s=0.0):
+        t = np.asarray(t_s, float) - np.asarray(delay_s, float)
+        out = np.zeros(np.shape(t))
+        t_end = float(np.max(t)) if np.size(t) else 0.0
+        n = int(np.floor((t_end - self.onset_s) * self.rate_hz)) + 1
+        for i in range(max(n, 0)):
+            out = out + self._shape(t - self.onset_s - i / self.rate_hz)
+        return self.peak_kPa * out
 K_PILLAR = 2.0
 
 
 def make_run(effects=None, seed=0, rows=9, cols=29, length_um=600.0, width_um=160.0, fps=100.0,
              duration_s=2.6, sd_um=0.1, force_rel=0.015, peak_kPa=2.0, E_kPa=8.0, gamma=0.004,
              rate_hz=1.0, twitch=None, k=K_PILLAR, path="synthetic", **model_kw) -> tuple[RunData, dict]:
-    """(RunData, truth) of a simulated recording with Gaussian noise on positions and force."""
+    """(RunData, truth) of a simulated recording with Gaussian noise on positions and force.
+
+    ``twitch="gamma"`` uses :class:`GammaTwitch` (not a Hill curve); the truth is integrated with
+    a 2 ms step (the fit uses the 10 ms output interval).
+    """
+    if twitch == "gamma":
+        twitch = GammaTwitch(peak_kPa=peak_kPa, rate_hz=rate_hz)
+        model_kw.setdefault("max_dt_s", 0.002)
     rng = np.random.default_rng(seed)
     net = Network.rectangular(rows, cols, length_um, width_um, origin_yx_um=(100.0, 100.0))
     tw = twitch or HillTwitch.from_metrics(time_to_peak_s=0.14, rt50_s=0.12, rt90_s=0.25,

@@ -1,10 +1,13 @@
 """Acceptance tests of the closed loop on simulated recordings with one undeclared effect.
 
-Ground truth: the network model on a 5 × 15 grid (1.2 mm × 0.3 mm strip, 2.4 s, 2–3 beats at
-100 fps) with a Hill twitch from measured-style metrics, an effect, Gaussian noise on every
-VP position (0.05–0.1 µm) and 1.5 % noise on the pillar deflections. The fit uses a coarser
-3 × 8 network (every other row/column), so the fitted model cannot reproduce the data
-exactly (no inverse crime). The loop is never told which effect is present.
+Ground truth: the network model on a 3 × 8 grid (1.2 mm × 0.3 mm strip, 2.4 s, 2–3 beats at
+100 fps) driven by a shifted-gamma twitch (not the fitted Hill family) integrated with a 2 ms
+step (the fit uses 10 ms), plus an effect, Gaussian noise on every VP position (0.1 µm) and
+1.5 % noise on the pillar deflections. The fitted Hill twitch cannot reproduce the gamma
+twitch exactly, so the data are not an inverse crime; the remaining mismatch (≈ 0.22 µm RMS
+against a 0.15 µm noise floor) is the floor every fit ends on. ``test_finer_network_*``
+generate on a finer grid than the fitted one (9 × 29 → 5 × 15). The loop is never told which
+effect is present.
 """
 
 from __future__ import annotations
@@ -21,9 +24,8 @@ from synth import make_run  # noqa: E402
 
 from napari_eht_vp.core.fit import FitOptions, run_loop  # noqa: E402
 
-#: the fitted network: every other row and column of the 5 × 15 truth grid
 FIT = FitOptions(max_rows=3, max_cols=8)
-GEOM = dict(rows=5, cols=15, length_um=1200.0, width_um=300.0, duration_s=2.4)
+GEOM = dict(rows=3, cols=8, length_um=1200.0, width_um=300.0, duration_s=2.4, twitch="gamma")
 
 CASES = [
     # effect, parameters (small, large), tolerance on the recovered value (relative)
@@ -73,3 +75,58 @@ def test_two_effects_both_found():
     assert rep.final_fit.values["activation_delay.slowness_ms_per_mm"] == pytest.approx(30.0, rel=0.2)
     assert rep.final_fit.values["pillar_asymmetry.stiffness_ratio_right_left"] == pytest.approx(1.5, rel=0.1)
     assert rep.rms_after_um <= rep.rms_before_um / 3
+
+
+# ------------------------------------------------------------------------------------------
+# effects whose identifiability depends on the data (numbers in docs/closed_loop.md)
+
+
+def test_strain_stiffening_detected_at_physiological_strain():
+    # ~2.5 % peak strain, beta = 15: stiffness × 1.45 at peak strain
+    rep, _ = _loop({"strain_stiffening": {"beta": 15.0}}, seed=1)
+    assert rep.effects_added[:1] == ["strain_stiffening"], rep.verdict
+    assert rep.final_fit.values["strain_stiffening.beta"] == pytest.approx(15.0, rel=0.25)
+    assert rep.heldout_rms_after_um < 0.7 * rep.heldout_rms_before_um
+
+
+def test_strain_stiffening_not_claimed_at_tiny_strain():
+    # weak tissue contraction (peak strain ~0.3 %): exp(beta·strain) − 1 is linear to 1 %; the
+    # effect is real in the truth but not visible in these data, so it must not be claimed
+    rep, _ = _loop({"strain_stiffening": {"beta": 5.0}}, seed=2, peak_kPa=0.25)
+    assert "strain_stiffening" not in rep.effects_added, rep.verdict
+    assert rep.effects_added == []
+
+
+def test_anisotropy_detected_from_transverse_motion():
+    rep, _ = _loop({"anisotropy": {"transverse_ratio": 0.3}}, seed=1)
+    assert rep.effects_added[:1] == ["anisotropy"], rep.verdict
+    assert rep.final_fit.values["anisotropy.transverse_ratio"] == pytest.approx(0.3, rel=0.3)
+
+
+def test_element_viscosity_not_claimed_on_a_coarse_grid():
+    # on a 3 × 8 grid the node drag reproduces > 98 % of the dashpot's signature: the loop must
+    # say so instead of adding it
+    rep, _ = _loop({"element_viscosity": {"eta_kPa_s": 1.0}}, seed=1)
+    assert "element_viscosity" not in rep.effects_added, rep.verdict
+    assert any(e["effect"] == "element_viscosity" and "not distinguishable" in e["note"]
+               for e in rep.not_distinguishable)
+
+
+@pytest.mark.slow
+def test_element_viscosity_detected_on_a_fine_grid():
+    run, _ = make_run({"element_viscosity": {"eta_kPa_s": 0.5}}, seed=1, rows=5, cols=15, length_um=1200.0,
+                      width_um=300.0, duration_s=2.4, twitch="gamma")
+    rep = run_loop(run, FitOptions(max_rows=5, max_cols=15))
+    assert rep.effects_added[:1] == ["element_viscosity"], rep.verdict
+    assert rep.final_fit.values["element_viscosity.eta_kPa_s"] == pytest.approx(0.5, rel=0.3)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("effect,values", [(None, None), ("activation_delay", {"slowness_ms_per_mm": 30.0})])
+def test_finer_network_than_fitted(effect, values):
+    run, _ = make_run({effect: values} if effect else None, seed=6, rows=9, cols=29, length_um=1200.0,
+                      width_um=300.0, duration_s=2.4)
+    rep = run_loop(run, FitOptions(max_rows=5, max_cols=15))
+    assert rep.effects_added == ([effect] if effect else []), rep.verdict
+    if effect:
+        assert rep.final_fit.values["activation_delay.slowness_ms_per_mm"] == pytest.approx(30.0, rel=0.15)

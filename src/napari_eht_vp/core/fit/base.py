@@ -449,12 +449,14 @@ def _twitch_guess(m: Measured, beats) -> HillTwitch:
     d = default.metrics()
     rt50 = i50 * dt if i50 else d["rt50_s"]
     rt90 = i90 * dt if i90 else d["rt90_s"]
-    # tension leads the (overdamped) motion a little
-    ttp, rt50, rt90 = 0.9 * ttp, 0.9 * rt50, 0.9 * max(rt90, 1.5 * rt50)
-    try:
-        return HillTwitch.from_metrics(time_to_peak_s=ttp, rt50_s=rt50, rt90_s=rt90)
-    except Exception:
-        return default
+    # tension leads the (overdamped) motion a little; scale the default hiPSC-CM shape
+    # (cheap closed form instead of HillTwitch.from_metrics' optimisation)
+    d0 = default.metrics()
+    ttp, rt50 = 0.9 * ttp, 0.9 * rt50
+    rise = default.rise_s * float(np.clip(ttp / d0["time_to_peak_s"], 0.2, 5.0))
+    decay = default.decay_s * float(np.clip((ttp + rt50) / (d0["time_to_peak_s"] + d0["rt50_s"]), 0.2, 5.0))
+    del rt90
+    return dataclasses.replace(default, rise_s=rise, decay_s=max(decay, 1.2 * rise))
 
 
 def _onset_guess(m: Measured, tw: HillTwitch, rate: float) -> float:
@@ -470,11 +472,19 @@ def _onset_guess(m: Measured, tw: HillTwitch, rate: float) -> float:
     p0 = float(t[int(pk[0])]) if pk.size else float(t[int(np.argmax(s))])
     candidates = np.arange(p0 - ttp - 0.5 * period, p0 - ttp + 0.5 * period, 0.5 / m.fps)
     best, best_c = p0 - ttp, -np.inf
+    dt = 1.0 / m.fps
+    tau = np.arange(0.0, float(t[-1] - t[0]) + period + 1.0, 0.25 * dt)
+    shape = tw.shape(tau)  # one twitch, peak 1
+
+    def periodic(on):
+        out = np.zeros_like(t)
+        starts = [on] if rate <= 0 else on + np.arange(-1, int(np.ceil((t[-1] - on) * rate)) + 1) / rate
+        for t0 in starts:
+            out += np.interp(t - t0, tau, shape, left=0.0, right=0.0)
+        return out
+
     for on in candidates:
-        f = dataclasses.replace(tw, peak_kPa=1.0, onset_s=float(on), rate_hz=rate).tension_kPa(t)
-        # the motion lags the tension by a few ms; shift by one frame
-        f = np.roll(f, 1)
-        f[0] = f[1]
+        f = periodic(float(on) + dt)  # the motion lags the tension by a few ms
         c = float(f @ s) / (np.linalg.norm(f) + 1e-12)
         if c > best_c:
             best, best_c = float(on), c

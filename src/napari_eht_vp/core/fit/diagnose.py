@@ -53,6 +53,7 @@ class DiagnoseOptions:
     min_z: float = 3.0
     max_effects: int = 3
     max_nfev: int = 30
+    max_nfev_effect_only: int = 15
 
 
 @dataclasses.dataclass
@@ -215,6 +216,11 @@ def refit_with(problem: FitProblem, fit: FitResult, score: CandidateScore,
         if p.direction != 0 and v == p.null:
             v = p.from_theta(p.to_theta(p.null) + p.direction * p.step)
         start[p.key] = v
+    # stage 1: the effect's own parameters with everything else held (cheap, robust when the
+    # linear estimate from the signature is far off); stage 2: everything free
+    pre = least_squares_fit(problem, eparams, start, max_nfev=opt.max_nfev_effect_only)
+    if pre.chi2 < float(fit.resid @ fit.resid):
+        start = dict(pre.values)
     free = list(fit.params) + eparams
     new = least_squares_fit(problem, free, start, max_nfev=opt.max_nfev)
     dbic = bic_delta(problem, fit, new)
