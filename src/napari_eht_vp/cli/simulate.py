@@ -30,7 +30,6 @@ def register(subparsers) -> None:
         help="simulate the spring-network model, write a run folder",
         description="Simulate the Hill-type 2-D spring network between two pillars and write tracks.csv, "
                     "force.csv and summary.json into --out (the same formats as 'eht-vp track').",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("--out", required=True, help="output run folder")
     p.add_argument("--session", default=None, help="session JSON: VP positions/pillars (and model) from a tracking session")
@@ -41,10 +40,10 @@ def register(subparsers) -> None:
     p.add_argument("--pillar-gap-um", type=float, default=None, dest="pillar_gap_um",
                    help="distance between the pillar centres, µm (default: length + 2 column spacings)")
     p.add_argument("--params", default=None, help="model parameters JSON (ModelParams fields, incl. 'effects')")
-    p.add_argument("--fps", type=float, default=None, help=f"output frame rate, frames/s (default: session or {DEFAULT_FPS})")
-    p.add_argument("--duration-s", type=float, default=DEFAULT_DURATION_S, dest="duration_s", help="simulated time, s")
+    p.add_argument("--fps", type=float, default=None, help=f"output frame rate, frames/s (default: the session's, else {DEFAULT_FPS})")
+    p.add_argument("--duration-s", type=float, default=DEFAULT_DURATION_S, dest="duration_s", help=f"simulated time, s (default {DEFAULT_DURATION_S})")
     p.add_argument("--pixel-size", type=float, default=None, dest="pixel_size",
-                   help=f"µm/px of the written tracks (default: session or {DEFAULT_PIXEL_SIZE_UM})")
+                   help=f"µm/px of the written tracks (default: the session's, else {DEFAULT_PIXEL_SIZE_UM})")
     p.set_defaults(func=run)
 
 
