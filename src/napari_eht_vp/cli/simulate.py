@@ -11,7 +11,6 @@ runs can be compared and fitted directly.
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
