@@ -588,8 +588,13 @@ class AnalyticContraction:
         twitch that is zero throughout.
         """
         tw = self.twitch
+        if hasattr(tw, "tension_kPa_values") and hasattr(tw, "time_s"):  # TraceTwitch: piecewise linear
+            m = float(np.max(np.abs(np.asarray(tw.tension_kPa_values, float)))) * abs(float(getattr(tw, "scale", 1.0)))
+            if m > 0:
+                return m
         onset = float(getattr(tw, "onset_s", 0.0) or 0.0)
-        t_end = max(self.params.n_frames / float(self.params.fps), onset + 1.0)
+        # periodic twitches reach their steady overlap within a few beats: 10 s past onset suffice
+        t_end = min(max(self.params.n_frames / float(self.params.fps), onset + 1.0), onset + 10.0)
         t = np.arange(0.0, t_end + 1e-4, 1e-4)
         m = float(np.max(np.abs(np.asarray(tw.tension_kPa(t), float))))
         if m > 0:
