@@ -312,3 +312,24 @@ def test_delay_with_trace_and_plain_tension_sources(small):
     tr = TraceTwitch(time_s=tt.tolist(), tension_kPa_values=HillTwitch().tension_kPa(tt).tolist())
     c = simulate(small, ModelParams(twitch=tr, effects=eff), T)
     assert np.abs(a.positions_um - c.positions_um).max() < 1e-3 * np.abs(a.displacement_um).max()
+
+
+@pytest.mark.parametrize("name,h", [("E_kPa", 1e-3), ("gamma_uN_s_per_um", 1e-6), ("pillar_k_uN_per_um", 1e-3),
+                                    ("peak_kPa", 1e-4), ("onset_s", 1e-5), ("decay_s", 1e-5)])
+def test_smooth_in_base_parameters(small, base, name, h):
+    """The fitter differentiates numerically in the base parameters too: central and one-sided
+    differences agree (no hidden step-size or iteration-count jumps)."""
+
+    def out(delta):
+        p = ModelParams()
+        if name in ("peak_kPa", "onset_s", "decay_s"):
+            p = p.replace(twitch=p.twitch.replace(**{name: getattr(p.twitch, name) + delta}))
+        else:
+            p = p.replace(**{name: getattr(p, name) + delta})
+        r = simulate(small, p, T)
+        return np.concatenate([r.positions_um.ravel(), r.deflection_left_um])
+
+    f0 = out(0.0)
+    dp, dm = out(h) - f0, f0 - out(-h)
+    assert np.abs(dp).max() > 1e-5
+    assert np.abs(dp - dm).max() < 0.02 * np.abs(dp).max()
