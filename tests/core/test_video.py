@@ -379,3 +379,13 @@ def test_imagej_finterval_time_unit(tmp_path):
     p = tmp_path / "ms.tif"
     tifffile.imwrite(p, _frames(), imagej=True, metadata={"axes": "TYX", "finterval": 20.0, "tunit": "ms"})
     assert read_video(p).fps == pytest.approx(50.0)
+
+
+def test_ome_plane_deltat_fallback(tmp_path):
+    p = tmp_path / "d.ome.tif"
+    tifffile.imwrite(p, _frames(T=4), metadata={"axes": "TYX", "Plane": {"DeltaT": [0, 40, 80, 120],
+                                                                         "DeltaTUnit": ["ms"] * 4}})
+    v = read_video(p)
+    assert v.fps == pytest.approx(25.0)
+    assert v.metadata["metadata_source"]["fps"] == "OME Plane DeltaT"
+    assert v.pixel_size_um is None and v.metadata["missing"] == ["pixel_size_um"]
