@@ -35,10 +35,9 @@ class LazyFrames:
 
 
 @pytest.fixture(scope="module")
-def beating(texture):
-    from conftest import beat_amplitude, render_sequence
-    amp = beat_amplitude(22, [3, 12], 7, 4.0)  # peak axial strain ≈ 10 %
-    return amp, render_sequence(texture, SHAPE, amp)
+def beating(synth, texture):
+    amp = synth.beat_amplitude(22, [3, 12], 7, 4.0)  # peak axial strain ≈ 10 %
+    return amp, synth.render_sequence(texture, SHAPE, amp)
 
 
 def test_reference_mode_order_accuracy_and_return_to_rest(synth, beating):
@@ -136,15 +135,14 @@ def test_stream_validation(beating):
 
 # ---------------------------------------------------------------- reference frame choice
 
-def _beats_sequence(texture, n, starts, length, peak, noise=0.5, seed=2):
-    from conftest import beat_amplitude, render_sequence
-    amp = beat_amplitude(n, starts, length, peak)
-    return amp, render_sequence(texture, (48, 128), amp, noise=noise, seed=seed)
+def _beats_sequence(synth, texture, n, starts, length, peak, noise=0.5, seed=2):
+    amp = synth.beat_amplitude(n, starts, length, peak)
+    return amp, synth.render_sequence(texture, (48, 128), amp, noise=noise, seed=seed)
 
 
-def test_choose_reference_picks_rest_frame(texture):
+def test_choose_reference_picks_rest_frame(synth, texture):
     # beats start at 2, 16, 30 (8 frames each): diastole = 10–15, 24–29, 38–41
-    amp, frames = _beats_sequence(texture, 42, [2, 16, 30], 8, 3.0)
+    amp, frames = _beats_sequence(synth, texture, 42, [2, 16, 30], 8, 3.0)
     with warnings.catch_warnings():
         warnings.simplefilter("error", RestFrameWarning)
         ref, info = choose_reference_frame(frames)
@@ -157,9 +155,9 @@ def test_choose_reference_picks_rest_frame(texture):
     assert amp[ref2] == 0
 
 
-def test_choose_reference_warns_mid_contraction(texture):
+def test_choose_reference_warns_mid_contraction(synth, texture):
     # the recording starts in the middle of a twitch (peak at frame 0)
-    amp, frames = _beats_sequence(texture, 34, [-4, 14], 8, 3.0)
+    amp, frames = _beats_sequence(synth, texture, 34, [-4, 14], 8, 3.0)
     assert amp[0] > 2.5
     with pytest.warns(RestFrameWarning, match="does not start at rest"):
         ref, info = choose_reference_frame(frames)
@@ -171,10 +169,9 @@ def test_choose_reference_warns_mid_contraction(texture):
     assert first[0] == ref == it_info["reference_frame"]
 
 
-def test_choose_reference_without_beats(texture):
-    from conftest import render
+def test_choose_reference_without_beats(synth, texture):
     rng = np.random.default_rng(0)
-    frames = np.stack([render(texture, (48, 128)) + rng.normal(0, 0.5, (48, 128)) for _ in range(12)])
+    frames = np.stack([synth.render(texture, (48, 128)) + rng.normal(0, 0.5, (48, 128)) for _ in range(12)])
     with warnings.catch_warnings():
         warnings.simplefilter("error", RestFrameWarning)
         ref, info = choose_reference_frame(frames)
@@ -185,10 +182,9 @@ def test_warm_start_falls_back_on_large_jumps(synth, texture):
     # a twitch of 4 frames: ~6 px change between neighbouring frames, beyond what the finest
     # warm-start levels can recover; the residual check redoes those frames (full pyramid /
     # cold) and every frame stays accurate
-    from conftest import beat_amplitude, render_sequence
     shape = (96, 448)
-    amp = beat_amplitude(8, [2], 4, 12.0)
-    frames = render_sequence(texture, shape, amp)
+    amp = synth.beat_amplitude(8, [2], 4, 12.0)
+    frames = synth.render_sequence(texture, shape, amp)
     info = {}
     flows = dict(iter_flows(frames, FlowParams(), reference=0, info=info))
     errs = [synth.epe_stats(flows[t], synth.true_flow(synth.contraction_motion(shape, amp[t]), shape))[0]
