@@ -442,3 +442,19 @@ def test_inverse_map_only_needs_to_converge_where_tissue_can_show():
     cy, cx = map(int, p.centre_yx)
     d = _register_patch(ref, img, (cy, cx), half=9)
     np.testing.assert_allclose(d, [0.0, 0.4], atol=0.002)
+
+
+def test_frames_are_band_limited():
+    """Almost no power near Nyquist (no aliasing): < 1e-6 of the (windowed) frame's power
+    lies above 0.4 cycles/px; sharp 0.5 px edges would put > 1e-4 there."""
+    def high_fraction(img, cut=0.4):
+        w = np.outer(np.hanning(img.shape[0]), np.hanning(img.shape[1]))
+        F = np.abs(np.fft.fft2((img - img.mean()) * w)) ** 2
+        fr = np.maximum(np.abs(np.fft.fftfreq(img.shape[0]))[:, None], np.abs(np.fft.fftfreq(img.shape[1]))[None, :])
+        return F[fr > cut].sum() / F.sum()
+
+    p = SyntheticParams(n_frames=1, dtype="float32")
+    smooth = high_fraction(generate(p).frames[0].astype(float))
+    sharp = high_fraction(generate(p.replace(edge_softness_px=0.5)).frames[0].astype(float))
+    print(f"power above 0.4 cycles/px: {smooth:.2e} (sharp edges: {sharp:.2e})")
+    assert smooth < 1e-6 < 1e-4 < sharp
