@@ -88,11 +88,25 @@ def test_suggest_roi_runs_core_in_worker(viewer_sample, qtbot, rec):
     assert L.role_of(setup.roi_layer()) == "roi"
 
 
-def test_workflow_tracks_match_ground_truth_and_edits_retrack_one_particle(viewer_sample, qtbot, rec, tmp_path):
+def test_workflow_tracks_match_ground_truth_and_edits_retrack_one_particle(viewer_sample, qtbot, rec, tmp_path,
+                                                                           monkeypatch):
+    import threading
+
+    import napari_eht_vp.core.pipeline as pipeline
+
+    threads = []
+    orig_run_track = pipeline.run_track
+
+    def spy(*a, **k):
+        threads.append(threading.current_thread() is threading.main_thread())
+        return orig_run_track(*a, **k)
+
+    monkeypatch.setattr(pipeline, "run_track", spy)
     viewer = viewer_sample
     _setup(viewer, qtbot, rec)
     track = _track(viewer, qtbot)
     _run(track, qtbot)
+    assert threads == [False]  # the pipeline ran once, in a worker thread
 
     layer = viewer.layers["VP tracks"]
     assert L.role_of(layer) == "tracks"

@@ -359,8 +359,8 @@ class TrackWidget(WorkflowWidget):
 
     def retrack(self):
         """Re-track the particles that differ from the tracks (worker; main thread updates)."""
-        if self.tracks is None or self.cache is None or self._watched is None:
-            return None
+        if self.tracks is None or self.cache is None or self._watched is None or self.runner.running:
+            return None  # nothing tracked yet, or a new run is computing its flow
         if self.edit_runner.running:
             self._pending_edit = True
             return None
