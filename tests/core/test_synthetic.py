@@ -455,6 +455,10 @@ def test_frames_are_band_limited():
 
     p = SyntheticParams(n_frames=1, dtype="float32")
     smooth = high_fraction(generate(p).frames[0].astype(float))
-    sharp = high_fraction(generate(p.replace(edge_softness_px=0.5)).frames[0].astype(float))
+    from napari_eht_vp.core.synthetic import AliasingWarning
+
+    with pytest.warns(AliasingWarning):
+        sharp_p = p.replace(edge_softness_px=0.5)
+    sharp = high_fraction(generate(sharp_p).frames[0].astype(float))
     print(f"power above 0.4 cycles/px: {smooth:.2e} (sharp edges: {sharp:.2e})")
     assert smooth < 1e-6 < 1e-4 < sharp

@@ -46,6 +46,7 @@ import dataclasses
 import io
 import json
 import time
+import warnings
 from pathlib import Path
 from typing import Callable, Protocol, runtime_checkable
 
@@ -69,6 +70,7 @@ __all__ = [
     "generate",
     "sample_recording",
     "params_from_json",
+    "AliasingWarning",
     "INVERSE_TOL_PX",
 ]
 
@@ -78,6 +80,10 @@ INVERSE_TOL_PX = 1e-6
 INVERSE_MAX_ITER = 200
 
 _DTYPES = {"uint8": np.uint8, "uint16": np.uint16, "float32": np.float32}
+
+
+class AliasingWarning(UserWarning):
+    """Synthetic-scene settings that put power near the Nyquist frequency (aliasing)."""
 
 
 def _smoothstep(d, width):
@@ -286,6 +292,11 @@ class SyntheticParams(Params):
             if not np.isfinite(v) or v <= 0:
                 raise InputError(f"SyntheticParams: {name} must be > 0 px, got {v}.")
             setattr(self, name, v)
+        if self.edge_softness_px < 1.0:
+            warnings.warn(
+                f"SyntheticParams: edge_softness_px = {self.edge_softness_px} px < 1 px makes edges alias "
+                "(power near Nyquist); sub-pixel ground-truth comparisons will be biased. Use ≥ 1.5 px.",
+                AliasingWarning, stacklevel=3)
         if self.pillar_ring_px >= self.pillar_radius_px:
             raise InputError("SyntheticParams: pillar_ring_px must be smaller than pillar_radius_px.")
         if int(self.n_frames) < 1:
