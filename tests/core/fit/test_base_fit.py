@@ -1,0 +1,107 @@
+"""Base-model fit on simulated recordings: parameter recovery, uncertainties, held-out data,
+unknown pillar stiffness, residual analysis and report files."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from synth import make_run  # noqa: E402
+
+from napari_eht_vp.core.errors import InputError  # noqa: E402
+from napari_eht_vp.core.fit import FitOptions, fit_base, write_report  # noqa: E402
+from napari_eht_vp.core.fit.report import residual_analysis  # noqa: E402
+from napari_eht_vp.core.rundir import RunData, read_run, write_run  # noqa: E402
+
+GEOM = dict(rows=3, cols=8, length_um=1200.0, width_um=300.0, duration_s=2.4)
+OPT = FitOptions(max_rows=3, max_cols=8)
+
+
+@pytest.fixture(scope="module")
+def null_fit():
+    run, truth = make_run(None, seed=11, sd_um=0.1, **GEOM)
+    return fit_base(run, OPT), truth
+
+
+def test_base_fit_recovers_parameters(null_fit):
+    fit, truth = null_fit
+    p = truth["params"]
+    v = fit.values
+    # same network and twitch family: the fit must find the truth within a few σ and a few %
+    for key, true in (("E_kPa", p.E_kPa), ("gamma_uN_s_per_um", p.gamma_uN_s_per_um), ("peak_kPa", p.twitch.peak_kPa),
+                      ("rate_hz", p.twitch.rate_hz)):
+        assert v[key] == pytest.approx(true, rel=0.08), key
+        assert abs(v[key] - true) < 5 * fit.sigma[key] + 0.02 * true, key
+    floor = fit.problem.noise.sigma_disp_um * np.sqrt(2)
+    assert fit.rms_train_um < 1.1 * floor
+    assert fit.rms_heldout_um < 1.2 * floor
+    # the noise estimate is close to the 0.1 µm put in
+    assert fit.problem.noise.sigma_disp_um == pytest.approx(0.1, rel=0.2)
+    # correlation matrix is a proper correlation matrix
+    C = fit.corr
+    assert np.allclose(np.diag(C), 1.0) and np.allclose(C, C.T) and np.all(np.abs(C) <= 1 + 1e-9)
+
+
+def test_residual_analysis_of_a_good_fit_is_noise_like(null_fit):
+    fit, _ = null_fit
+    ra = residual_analysis(fit.problem, fit.prediction)
+    n = fit.problem.measured.n_nodes
+    assert len(ra["per_node_rms_um"]) == n and len(ra["per_frame_rms_um"]) == fit.problem.measured.n_frames
+    assert len(ra["per_row_rms_um"]) == 3 and len(ra["per_col_rms_um"]) == 8
+    # white residual: no dominant mode (the first SVD mode holds only a small share)
+    assert ra["patterns"][0]["energy_fraction"] < 0.15
+    assert ra["rms_percent_of_peak"] < 3
+
+
+def test_residual_analysis_names_a_uniform_translation(null_fit):
+    fit, _ = null_fit
+    pred = fit.prediction
+    shifted = type(pred)(pred.disp_um + np.array([0.0, 0.8]) * np.linspace(0, 1, pred.disp_um.shape[0])[:, None, None],
+                         pred.deflection_um)
+    ra = residual_analysis(fit.problem, shifted)
+    assert ra["patterns"][0]["description"] == "uniform translation along the axis"
+    assert ra["patterns"][0]["energy_fraction"] > 0.8
+
+
+def test_unknown_pillar_stiffness_fits_k_with_E_fixed():
+    run, truth = make_run(None, seed=12, sd_um=0.1, **GEOM)
+    run.force.stiffness_left_uN_per_um = run.force.stiffness_right_uN_per_um = None
+    run.force.force_left_uN = run.force.force_right_uN = None
+    run.summary.pop("pillar_stiffness_uN_per_um")
+    fit = fit_base(run, OPT)
+    assert "pillar_k_uN_per_um" in fit.free and "E_kPa" not in fit.free
+    # motion fixes the ratio k/E: k/E must match the truth's ratio
+    p = truth["params"]
+    assert fit.values["pillar_k_uN_per_um"] / fit.values["E_kPa"] == pytest.approx(p.pillar_k_uN_per_um / p.E_kPa, rel=0.1)
+    assert any("no calibrated pillar stiffness" in n for n in fit.notes)
+
+
+def test_report_files_round_trip(null_fit, tmp_path):
+    fit, _ = null_fit
+    path = write_report(fit, tmp_path)
+    d = json.loads(path.read_text())
+    for k in ("rms_before_um", "rms_after_um", "heldout_rms_before_um", "heldout_rms_after_um", "effects_added", "steps",
+              "verdict"):
+        assert k in d
+    assert d["rms_before_um"] == pytest.approx(fit.rms_train_um)
+    assert {"residual_maps.png", "traces.png", "residual_patterns.png"} <= set(d["figures"])
+    for f in d["figures"]:
+        assert 1000 < (tmp_path / f).stat().st_size < 300_000
+    assert not list(tmp_path.glob(".*tmp*"))  # atomic writes leave no temporary files
+
+
+def test_run_folder_round_trip_and_missing_pillars(tmp_path):
+    run, _ = make_run(None, seed=13, **GEOM)
+    write_run(tmp_path / "r", run.tracks, run.force, run.summary)
+    back = read_run(tmp_path / "r")
+    assert back.force.stiffness_left_uN_per_um == pytest.approx(2.0)
+    bad = RunData(path=tmp_path, tracks=run.tracks, force=run.force, summary={k: v for k, v in run.summary.items()
+                                                                                if k != "pillars"})
+    with pytest.raises(InputError, match="pillar"):
+        fit_base(bad, OPT)
