@@ -439,7 +439,8 @@ def track_pillars(frames, params: PillarParams, reference: int, fps: float, pixe
         if flow_tracks is None:
             from .tracking import track_points
 
-            flow_tracks = track_points(frames, fpts, flow_params, reference=reference, quality=False).positions_px
+            flow_tracks = track_points(frames, fpts, flow_params, reference=reference, quality=False,
+                                       refine=False).positions_px
         flow_tracks = np.asarray(flow_tracks, float)
         d = flow_tracks - fpts[None]
         for j in (0, 1):

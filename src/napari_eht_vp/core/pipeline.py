@@ -250,7 +250,9 @@ def run_track(
 
     all_pts = vp if extra is None else np.vstack([vp, extra])
     mask = roi_mask(roi_poly, shape) if roi_poly is not None else None
-    res = track_points(frames, all_pts, fp, bbox, reference=ref, progress=flow_progress, cache=cache, mask=mask)
+    refine_sel = np.arange(all_pts.shape[0]) < vp.shape[0]  # refine the VPs, not the pillar-disc pixels
+    res = track_points(frames, all_pts, fp, bbox, reference=ref, progress=flow_progress, cache=cache, mask=mask,
+                       refine=refine_sel)
     n_vp = vp.shape[0]
     quality = res.quality[:n_vp]
     tracks = Tracks(positions_px=res.positions_px[:, :n_vp], track_id=particles.track_id, row=particles.row,

@@ -346,7 +346,8 @@ def track_points(
 ) -> PointTracks:
     """Positions of points ``(N, 2)`` [y, x] px (at rest, in the reference frame) in every frame.
 
-    ``refine`` (reference mode only): correct the flow at each point by a local affine
+    ``refine`` (reference mode only; True, False or a boolean (N,) selection of the points to
+    refine): correct the flow at each point by a local affine
     Lucas–Kanade fit on a disc of ``refine_radius_px`` restricted to ``mask`` (bool (Y, X) image,
     e.g. the ROI mask: pixels outside — background across the tissue edge — are ignored), see
     :class:`_AffineRefiner`. This removes the smoothing bias of the dense flow near the tissue
@@ -414,14 +415,17 @@ def track_points(
         ref_std = np.maximum(ref_std, floor)
 
     refiner = None
-    if refine and fp.mode == "reference":
+    sel = np.ones(N, bool) if np.ndim(refine) == 0 else np.asarray(refine, bool).reshape(N)
+    if np.ndim(refine) == 0 and not refine:
+        sel[:] = False
+    if sel.any() and fp.mode == "reference":
         m_local = None
         if mask is not None:
             mk = np.asarray(mask, bool)
             if mk.shape != (Y, X):
                 raise InputError(f"Refinement mask has shape {mk.shape}, expected the frame shape {(Y, X)}.")
             m_local = mk[y0:y1, x0:x1]
-        refiner = _AffineRefiner(_crop(frames, r, bbox), local, refine_radius_px, m_local)
+        refiner = _AffineRefiner(_crop(frames, r, bbox), local[sel], refine_radius_px, m_local)
         if cache is not None:
             cache.frames = frames
             cache.mask = mask
@@ -454,9 +458,11 @@ def track_points(
             if t != r and refiner is not None:
                 img = _crop(frames, t, bbox)
                 up = sample_flow(flow, refiner.P.reshape(-1, 2), order=3).reshape(refiner.P.shape)
-                delta, _rho, bad = refiner(img, up)
+                d_sel, _rho, bad = refiner(img, up)
+                delta = np.zeros((N, 2))
+                delta[sel] = d_sel
                 pos[t] += delta
-                n_refined += ~bad
+                n_refined[sel] += ~bad
             if t != r:
                 measure(t, flow, None, delta)
     else:
