@@ -113,6 +113,7 @@ def test_workflow_tracks_match_ground_truth_and_edits_retrack_one_particle(viewe
     tracks = L.tracks_from_layer(layer.data, layer.features, layer.metadata, layer.scale)
     assert tracks.n_tracks == 24 and tracks.n_frames == 60
     rms = _truth_rms(rec, tracks)
+    print(f"\nGUI tracks vs ground truth: RMS {rms:.4f} px")
     assert rms < 0.1, rms
     assert {"disp_par_um", "disp_perp_um", "vel_par_um_s", "quality", "disp_um"} <= set(layer.features.columns)
     assert layer.color_by == "disp_um"
@@ -120,6 +121,8 @@ def test_workflow_tracks_match_ground_truth_and_edits_retrack_one_particle(viewe
     # the plot dock got the force (stiffness 2 µN/µm) and the beats
     assert track.plot is not None and track.plot.force.has_force
     truth_force = rec.truth.force_uN(2.0).force_uN
+    print(f"force: max |error| {np.abs(track.plot.force.force_uN - truth_force).max():.4f} uN of peak "
+          f"{truth_force.max():.3f} uN")
     np.testing.assert_allclose(track.plot.force.force_uN, truth_force, atol=0.05 * np.abs(truth_force).max())
     assert track.plot.table.rowCount() >= 1
 
@@ -150,7 +153,9 @@ def test_workflow_tracks_match_ground_truth_and_edits_retrack_one_particle(viewe
     np.testing.assert_allclose(after[track.tracks.reference_frame, 3], data[3])
     # the moved particle follows the true motion of its new rest position
     truth = rec.truth.positions_px(data[3:4])
-    assert np.sqrt(((after[:, 3:4] - truth) ** 2).sum(-1).mean()) < 0.1
+    moved_rms = np.sqrt(((after[:, 3:4] - truth) ** 2).sum(-1).mean())
+    print(f"moved particle vs ground truth: RMS {moved_rms:.4f} px")
+    assert moved_rms < 0.1
     layer_tracks = L.tracks_from_layer(layer.data, layer.features, layer.metadata, layer.scale)
     np.testing.assert_allclose(layer_tracks.positions_px, after)
 
