@@ -97,7 +97,7 @@ def test_row_activation_80_90_bends_towards_weak_side(strip):
     k = int(np.argmax(r.force_uN))
     P = perp[k].reshape(5, 20)
     mid = P[:, 5:15]
-    assert mid.mean() < -0.05  # the middle moves towards the top (weaker) rows
+    assert mid.mean() < -0.3  # the middle moves towards the top (weaker) rows
     assert P[2, 5:15].max() < 0  # the centre row leaves the centre line towards the top
     asym = np.abs(P + P[::-1]).max()
     assert asym > 0.1
