@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import ConstantTension
+from model_helpers import ConstantTension
 from scipy.optimize import brentq
 
 from napari_eht_vp.core.errors import InputError

@@ -4,7 +4,7 @@ import warnings
 
 import numpy as np
 import pytest
-from conftest import ConstantTension
+from model_helpers import ConstantTension
 
 from napari_eht_vp.core.errors import InputError
 from napari_eht_vp.core.model import (
