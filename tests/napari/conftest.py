@@ -18,7 +18,8 @@ def pytest_collection_modifyitems(config, items):
         return
     skip = pytest.mark.skip(reason="no display: run the napari tests under `xvfb-run -a python -m pytest tests/napari`")
     for item in items:
-        if "make_napari_viewer" in getattr(item, "fixturenames", ()) or item.get_closest_marker("gui"):
+        names = getattr(item, "fixturenames", ())
+        if {"make_napari_viewer", "qtbot", "qapp"} & set(names) or item.get_closest_marker("gui"):
             item.add_marker(skip)
 
 

@@ -128,6 +128,7 @@ def test_workflow_tracks_match_ground_truth_and_edits_retrack_one_particle(viewe
 
     # select two particles: the plot shows them
     points = viewer.layers["virtual particles"]
+    np.testing.assert_allclose(points.features["quality"], tracks.quality)
     points.selected_data = {0, 5}
     assert list(track.plot.selected_index()) == [0, 5]
 

@@ -283,6 +283,7 @@ class TrackWidget(WorkflowWidget):
         markers, metrics = beat_markers(result.beats)
         self.plot.set_run(self.tracks, result.force, markers, metrics)
         self._watch_particles(result)
+        self._mark_quality(self.tracks)
         self.export_button.setEnabled(True)
         # show the rest frame: particle positions are rest positions in that frame
         try:
@@ -341,6 +342,24 @@ class TrackWidget(WorkflowWidget):
                     pass
         self._watched = None
 
+    def _mark_quality(self, tracks):
+        """Write each particle's tracking quality into the particle layer (feature ``quality``)
+        and draw doubtful particles (quality < 0.5) with a red border."""
+        from ...core.tracking import DOUBTFUL_QUALITY
+
+        layer = self._watched
+        if layer is None or len(layer.data) == 0:
+            return
+        _, ids, _, _ = L.particles_from_points(layer.data, layer.features)
+        q_by_id = dict(zip(tracks.track_id.tolist(), tracks.quality.tolist()))
+        q = np.array([q_by_id.get(int(i), np.nan) for i in ids])
+        feats = layer.features.copy()
+        feats["quality"] = q
+        layer.features = feats
+        layer.border_color = np.where((q < DOUBTFUL_QUALITY)[:, None], [[1.0, 0.15, 0.15, 1.0]],
+                                      [[0.0, 0.0, 0.0, 1.0]])
+        layer.border_width = 0.2
+
     def _on_selection(self, event=None):
         layer = self._watched
         if layer is None or self.plot is None:
@@ -383,6 +402,7 @@ class TrackWidget(WorkflowWidget):
             return
         self.tracks = new
         self._show_tracks(new)
+        self._mark_quality(new)
         if self.plot is not None:
             self.plot.set_run(new, self.plot.force, self.plot.markers_s, self.plot.metrics)
         self.info.setText(
