@@ -37,7 +37,7 @@ from numba import njit
 from ..errors import InputError
 from .params import TVL1Params
 
-_GRAD_MIN = 1e-8
+_GRAD_MIN = 1e-10
 
 
 @njit(cache=True, fastmath=True, nogil=True, error_model="numpy")
@@ -122,95 +122,76 @@ def warp_bicubic3(img, gy, gx, flow, out_img, out_gy, out_gx):
 
 
 @njit(cache=True, fastmath=True, nogil=True, error_model="numpy")
-def tvl1_warp_iterations(I0, I1w, I1wy, I1wx, flow, p, lam_theta, theta, tau_theta, eps2, max_iter):
-    """Inner TV-L1 iterations for one warp (in place on ``flow`` (H, W, 2) and ``p`` (H, W, 4)).
+def tvl1_warp_iterations(I0, I1w, I1wy, I1wx, uy, ux, py_y, py_x, px_y, px_x, lam_theta, theta, tau_theta,
+                         eps2, max_iter):
+    """Inner TV-L1 iterations for one warp, in place on the flow components ``uy``, ``ux``
+    (H, W) px and the dual fields ``py_*`` (of ``uy``) and ``px_*`` (of ``ux``), each with
+    components along y and x. Returns the number of iterations.
 
-    ``flow[..., 0]`` = dy, ``flow[..., 1]`` = dx (px); ``p[..., 0:2]`` is the dual variable of
-    dy (components along y, x), ``p[..., 2:4]`` that of dx. Returns the number of iterations.
+    Thresholding step: v = u + c ∇I1w with c = clip(−ρ/|∇I1w|², −λθ, λθ) (the three cases of
+    the ZPB step in one branch-free expression; where |∇I1w| ≈ 0 the step vanishes), then
+    u = v + θ div p; dual step p ← (p + τ/θ ∇u) / (1 + τ/θ |∇u|). Forward differences with a
+    Neumann boundary for ∇, the adjoint backward differences for div (the last row / column
+    of the dual's normal component stays 0). float32 arithmetic, separate component arrays
+    and boundary handling by index clamping let LLVM vectorise the loops.
     """
     H, W = I0.shape
     n = H * W
+    lt = np.float32(lam_theta)
+    th = np.float32(theta)
+    tt = np.float32(tau_theta)
+    one = np.float32(1.0)
+    zero = np.float32(0.0)
+    gmin = np.float32(_GRAD_MIN)
     rho_c = np.empty((H, W), np.float32)
-    grad = np.empty((H, W), np.float32)
+    ginv = np.empty((H, W), np.float32)
     for i in range(H):
         for j in range(W):
             gy = I1wy[i, j]
             gx = I1wx[i, j]
-            grad[i, j] = gy * gy + gx * gx
-            rho_c[i, j] = I1w[i, j] - gy * flow[i, j, 0] - gx * flow[i, j, 1] - I0[i, j]
+            ginv[i, j] = one / max(gy * gy + gx * gx, gmin)
+            rho_c[i, j] = I1w[i, j] - gy * uy[i, j] - gx * ux[i, j] - I0[i, j]
     it = 0
     while it < max_iter:
         it += 1
         err = 0.0
         # thresholding step and primal update u = v + theta * div p
         for i in range(H):
+            im = i - 1 if i > 0 else 0
+            wi = one if i > 0 else zero
+            row_err = zero
             for j in range(W):
                 gy = I1wy[i, j]
                 gx = I1wx[i, j]
-                g = grad[i, j]
-                u_y = flow[i, j, 0]
-                u_x = flow[i, j, 1]
-                rho = rho_c[i, j] + gy * u_y + gx * u_x
-                lg = lam_theta * g
-                if rho < -lg:
-                    dy = lam_theta * gy
-                    dx = lam_theta * gx
-                elif rho > lg:
-                    dy = -lam_theta * gy
-                    dx = -lam_theta * gx
-                elif g > _GRAD_MIN:
-                    f = -rho / g
-                    dy = f * gy
-                    dx = f * gx
-                else:
-                    dy = 0.0
-                    dx = 0.0
-                # divergence of the dual fields (backward differences, adjoint of the
-                # forward-difference gradient with Neumann boundary)
-                if i == 0:
-                    d0 = p[i, j, 0]
-                    d2 = p[i, j, 2]
-                elif i == H - 1:
-                    d0 = -p[i - 1, j, 0]
-                    d2 = -p[i - 1, j, 2]
-                else:
-                    d0 = p[i, j, 0] - p[i - 1, j, 0]
-                    d2 = p[i, j, 2] - p[i - 1, j, 2]
-                if j == 0:
-                    d1 = p[i, j, 1]
-                    d3 = p[i, j, 3]
-                elif j == W - 1:
-                    d1 = -p[i, j - 1, 1]
-                    d3 = -p[i, j - 1, 3]
-                else:
-                    d1 = p[i, j, 1] - p[i, j - 1, 1]
-                    d3 = p[i, j, 3] - p[i, j - 1, 3]
-                ny = u_y + dy + theta * (d0 + d1)
-                nx = u_x + dx + theta * (d2 + d3)
-                err += (ny - u_y) * (ny - u_y) + (nx - u_x) * (nx - u_x)
-                flow[i, j, 0] = ny
-                flow[i, j, 1] = nx
+                a = uy[i, j]
+                b = ux[i, j]
+                c = -(rho_c[i, j] + gy * a + gx * b) * ginv[i, j]
+                c = min(max(c, -lt), lt)
+                jm = j - 1 if j > 0 else 0
+                wj = one if j > 0 else zero
+                div_y = py_y[i, j] - wi * py_y[im, j] + py_x[i, j] - wj * py_x[i, jm]
+                div_x = px_y[i, j] - wi * px_y[im, j] + px_x[i, j] - wj * px_x[i, jm]
+                na = a + c * gy + th * div_y
+                nb = b + c * gx + th * div_x
+                row_err += (na - a) * (na - a) + (nb - b) * (nb - b)
+                uy[i, j] = na
+                ux[i, j] = nb
+            err += row_err
         # dual update: p <- (p + tau/theta grad u) / (1 + tau/theta |grad u|)
         for i in range(H):
+            ip = i + 1 if i < H - 1 else i
             for j in range(W):
-                if i < H - 1:
-                    a_y = flow[i + 1, j, 0] - flow[i, j, 0]
-                    b_y = flow[i + 1, j, 1] - flow[i, j, 1]
-                else:
-                    a_y = 0.0
-                    b_y = 0.0
-                if j < W - 1:
-                    a_x = flow[i, j + 1, 0] - flow[i, j, 0]
-                    b_x = flow[i, j + 1, 1] - flow[i, j, 1]
-                else:
-                    a_x = 0.0
-                    b_x = 0.0
-                na = 1.0 + tau_theta * math.sqrt(a_y * a_y + a_x * a_x)
-                nb = 1.0 + tau_theta * math.sqrt(b_y * b_y + b_x * b_x)
-                p[i, j, 0] = (p[i, j, 0] + tau_theta * a_y) / na
-                p[i, j, 1] = (p[i, j, 1] + tau_theta * a_x) / na
-                p[i, j, 2] = (p[i, j, 2] + tau_theta * b_y) / nb
-                p[i, j, 3] = (p[i, j, 3] + tau_theta * b_x) / nb
+                jp = j + 1 if j < W - 1 else j
+                a_y = uy[ip, j] - uy[i, j]
+                b_y = ux[ip, j] - ux[i, j]
+                a_x = uy[i, jp] - uy[i, j]
+                b_x = ux[i, jp] - ux[i, j]
+                na = one + tt * np.sqrt(a_y * a_y + a_x * a_x)
+                nb = one + tt * np.sqrt(b_y * b_y + b_x * b_x)
+                py_y[i, j] = (py_y[i, j] + tt * a_y) / na
+                py_x[i, j] = (py_x[i, j] + tt * a_x) / na
+                px_y[i, j] = (px_y[i, j] + tt * b_y) / nb
+                px_x[i, j] = (px_x[i, j] + tt * b_x) / nb
         if err / n < eps2:
             break
     return it
@@ -345,11 +326,14 @@ def tvl1_flow(I0, I1, params: TVL1Params | None = None, init=None, value_range=N
         w_img = np.empty_like(J1)
         w_gy = np.empty_like(J1)
         w_gx = np.empty_like(J1)
-        dual = np.zeros(shape + (4,), np.float32)
+        dual = [np.zeros(shape, np.float32) for _ in range(4)]
         for warp in range(n_warps):
             warp_bicubic3(J1, gy, gx, flow, w_img, w_gy, w_gx)
-            n_it = tvl1_warp_iterations(J0, w_img, w_gy, w_gx, flow, dual, lam_theta, float(p.theta),
+            uy = np.ascontiguousarray(flow[..., 0])
+            ux = np.ascontiguousarray(flow[..., 1])
+            n_it = tvl1_warp_iterations(J0, w_img, w_gy, w_gx, uy, ux, *dual, lam_theta, float(p.theta),
                                         tau_theta, eps2, int(p.max_iterations))
+            flow = np.stack([uy, ux], axis=-1)
             its.append(int(n_it))
             last = level == 0 and warp == n_warps - 1
             if p.median_filtering and not last:
