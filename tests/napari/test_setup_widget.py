@@ -122,3 +122,21 @@ def test_session_save_load_round_trip(viewer_with_movie, qtbot, tmp_path):
     assert w2.pillars() == {"left": [[40.0, 5.0]], "right": [[41.0, 115.0]]}
     assert w2.pillar_stiffness() == pytest.approx((2.677, 2.677))
     np.testing.assert_allclose(w2.roi(), s.roi)
+
+
+def test_track_without_fps_reports_a_clear_error(make_napari_viewer, qtbot, textured_movie):
+    from napari_eht_vp._napari.widgets.track import TrackWidget
+
+    frames, _ = textured_movie
+    viewer = make_napari_viewer()
+    viewer.add_image(frames, name="no metadata")
+    data, kwargs, _ = L.particles_layer_data([[30, 40], [40, 60]], [0, 1], [0, 0], [0, 1])
+    viewer.add_points(data, **kwargs)
+    w = TrackWidget(viewer)
+    qtbot.addWidget(w)
+    w.flow_form.editor("method").setCurrentIndex(w.flow_form.editor("method").findData("dis"))
+    w.run()
+    qtbot.waitUntil(lambda: not w.runner.running, timeout=30000)
+    assert w.runner.last_state == "error"
+    assert "fps" in w.runner.status.text() and "frame rate" in w.runner.status.text()
+    assert "VP tracks" not in viewer.layers

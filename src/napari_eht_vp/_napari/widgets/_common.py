@@ -283,7 +283,7 @@ class ParamsForm(QWidget):
                 continue
             value = getattr(params, f.name)
             hint = hints.get(f.name, type(value))
-            label = labels.get(f.name, f.name.replace("_", " "))
+            label = labels.get(f.name, f.name.replace("_", " ").strip())
             if isinstance(value, Params):
                 sub = ParamsForm(value, choices=choices.get(f.name), units=units.get(f.name),
                                  ranges=ranges.get(f.name))
