@@ -92,7 +92,11 @@ class SetupWidget(WorkflowWidget):
                     "max_radius_px": "max. pillar radius"},
             advanced=("stiffness_right_uN_per_um", "E_MPa", "height_um", "force_location_um", "diameter_um",
                       "width_um", "thickness_um", "method", "radius_px", "max_radius_px"),
-            ranges={"radius_px": (1, 500)}, title_advanced="Geometry and tracking",
+            ranges={"radius_px": (1, 500), "max_radius_px": (1, 5000), "stiffness_uN_per_um": (0, 1e6),
+                    "stiffness_right_uN_per_um": (0, 1e6), "E_MPa": (0, 1e6), "height_um": (0, 1e6),
+                    "force_location_um": (0, 1e6), "diameter_um": (0, 1e6), "width_um": (0, 1e6),
+                    "thickness_um": (0, 1e6)},
+            title_advanced="Geometry and tracking",
         )
         self.pillar_form._fields["stiffness_uN_per_um"].none_box.setText("unknown")
         self.pillar_form._fields["stiffness_uN_per_um"].none_box.setToolTip(
