@@ -17,6 +17,7 @@ Sources are pluggable: anything with ``tension_kPa(t_s) -> ndarray`` works
 from __future__ import annotations
 
 import dataclasses
+import functools
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
@@ -39,7 +40,9 @@ def _hill_shape(s, a, n, b, m):
     return sn / (a**n + sn) * (b**m / (b**m + s**m))
 
 
+@functools.lru_cache(maxsize=4096)
 def _shape_metrics(a, n, b, m, horizon=2.0, dt=1e-5):
+    """(time to peak, RT50, RT90, peak) of one twitch shape (s); cached per shape."""
     s = np.arange(0.0, horizon, dt)
     f = _hill_shape(s, a, n, b, m)
     i = int(np.argmax(f))
@@ -81,7 +84,7 @@ class HillTwitch(Params):
 
     # -- shape -----------------------------------------------------------------------
     def _norm(self) -> float:
-        return _shape_metrics(self.rise_s, self.rise_hill, self.decay_s, self.decay_hill)[3]
+        return _shape_metrics(float(self.rise_s), float(self.rise_hill), float(self.decay_s), float(self.decay_hill))[3]
 
     def shape(self, s) -> np.ndarray:
         """Single-twitch shape (peak 1) at times ``s`` since activation (s)."""
@@ -113,7 +116,8 @@ class HillTwitch(Params):
 
     def metrics(self) -> dict:
         """Time to peak, RT50 and RT90 (s, RT from the peak) of one twitch."""
-        ttp, r50, r90, _ = _shape_metrics(self.rise_s, self.rise_hill, self.decay_s, self.decay_hill)
+        ttp, r50, r90, _ = _shape_metrics(float(self.rise_s), float(self.rise_hill), float(self.decay_s),
+                                          float(self.decay_hill))
         return {"time_to_peak_s": ttp, "rt50_s": r50, "rt90_s": r90}
 
     @classmethod
@@ -129,7 +133,8 @@ class HillTwitch(Params):
 
         def cost(q):
             a, b, m = np.exp(q)
-            got = np.array(_shape_metrics(a, rise_hill, b, m, horizon=6 * (time_to_peak_s + rt90_s), dt=2e-5)[:3])
+            got = np.array(_shape_metrics(float(a), float(rise_hill), float(b), float(m),
+                                          horizon=6 * (time_to_peak_s + rt90_s), dt=2e-5)[:3])
             return float(np.sum(((got - target) / target) ** 2))
 
         q0 = np.log([0.455 * time_to_peak_s, time_to_peak_s + rt50_s * 0.9, 5.2])

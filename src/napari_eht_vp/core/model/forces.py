@@ -79,8 +79,7 @@ class Mechanics:
         self.gamma[N:] = params.gamma_pillar
         self.k_pillar = np.array([setup.k_left, setup.k_right], float)
         self.drift_um_s = setup.drift_um_s
-        x0 = network.all_positions_um
-        self.d0 = x0[self.j] - x0[self.i]  # rest element vectors
+        self.d0 = network.rest_vector_um  # rest element vectors (connectors end on the pillar rims)
         E = self.i.size
         self._B = None
         self._pattern_built = False

@@ -15,6 +15,11 @@ The network follows the hiPSC-EHT virtual-particle model of the source study:
   the pillar is treated as one more passive tissue element of that length.
 * **Pillar nodes**: two extra nodes (index ``n_nodes`` = left, ``n_nodes + 1`` = right) at the
   pillar tops, each held to its rest position by a linear spring of the pillar stiffness.
+  A pillar top is a rigid disc of radius ``pillar_radius_um`` (default 0: a point) that
+  translates with its node. Each connector attaches to the rim point of its row — the rim
+  point at the row's perpendicular offset on the side facing the tissue (rows beyond the
+  radius attach at the top/bottom of the rim) — so connectors span only the deformable
+  tissue between the last particle and the pillar, and stay parallel to the axis.
 
 Cross-sections: ``A = thickness × w`` where ``w`` is the tributary width of the element
 perpendicular to it (µm):
@@ -75,6 +80,10 @@ class Network:
         coordinate); used by ``activation_scale_rows``.
     rest_length_um : (E,) rest length L0 (µm).
     width_um : (E,) tributary width w (µm); cross-section = thickness × w.
+    rest_vector_um : (E, 2) rest vector of each element (y, x) µm, from node i to node j (for
+        connectors: to the attachment point on the pillar rim). Element vectors at
+        displacement U are ``rest_vector_um + U[j] − U[i]`` (rigid, translating pillar tops).
+    pillar_radius_um : radius of the rigid pillar tops (µm) used for the attachment points.
     """
 
     positions_um: np.ndarray
@@ -91,6 +100,13 @@ class Network:
     element_rank: np.ndarray
     rest_length_um: np.ndarray
     width_um: np.ndarray
+    rest_vector_um: np.ndarray | None = None
+    pillar_radius_um: float = 0.0
+
+    def __post_init__(self):
+        if self.rest_vector_um is None:
+            x0 = self.all_positions_um
+            self.rest_vector_um = x0[self.element_j] - x0[self.element_i]
 
     # ------------------------------------------------------------------ sizes
     @property
@@ -150,7 +166,7 @@ class Network:
     @classmethod
     def from_grid(
         cls, positions_um, row, col, axis_yx=None, pillar_left_um=None, pillar_right_um=None,
-        node_id=None, row_width_um: float | None = None,
+        node_id=None, row_width_um: float | None = None, pillar_radius_um: float = 0.0,
     ) -> "Network":
         """Build the network from grid nodes at rest.
 
@@ -165,6 +181,8 @@ class Network:
         node_id : (N,) identifiers (default 0..N-1).
         row_width_um : tributary width (µm) of a row when the grid has a single row (default:
             the mean column spacing). Ignored for grids with two or more rows.
+        pillar_radius_um : radius of the rigid pillar tops (µm); connectors attach on the rim
+            (see the module docs). 0 = attach at the pillar centres.
         """
         pos = np.asarray(positions_um, float)
         if pos.ndim != 2 or pos.shape[1] != 2 or pos.shape[0] < 2:
@@ -273,6 +291,21 @@ class Network:
         erow = np.concatenate(erow).astype(int)
         allp = np.vstack([pos, pl[None], pr[None]])
         d = allp[ej] - allp[ei]
+        R_p = float(pillar_radius_um or 0.0)
+        if R_p < 0 or 2 * R_p >= float(np.hypot(*(pr - pl))):
+            raise InputError("Network: pillar_radius_um must be >= 0 and less than half the pillar distance.")
+        if R_p > 0:
+            conn = kind == CONNECTOR
+            centre = np.where((ej[conn] == n)[:, None], pl[None], pr[None])
+            inward = np.where(ej[conn] == n, 1.0, -1.0)[:, None] * axis[None]
+            off = np.clip((pos[ei[conn]] - centre) @ perp, -R_p, R_p)
+            attach = centre + np.sqrt(np.maximum(R_p**2 - off**2, 0.0))[:, None] * inward + off[:, None] * perp[None]
+            d[conn] = attach - pos[ei[conn]]
+            if np.any((d[conn] * inward).sum(axis=1) >= 0):  # the rim must lie beyond the end particle
+                raise InputError(
+                    "Network: some end particles lie on or inside a pillar top (radius "
+                    f"{R_p:.3g} µm); move them into the tissue or use a smaller pillar radius."
+                )
         L0 = np.hypot(d[:, 0], d[:, 1])
         if np.any(L0 <= 0):
             raise InputError("Network: two connected nodes (or a node and a pillar) coincide at rest.")
@@ -291,6 +324,7 @@ class Network:
             positions_um=pos, row=row, col=col, node_id=node_id, axis_yx=axis,
             pillar_left_um=pl, pillar_right_um=pr, element_i=ei, element_j=ej, element_kind=kind,
             element_row=row_u[erow], element_rank=rank_of_row[erow], rest_length_um=L0, width_um=width,
+            rest_vector_um=d, pillar_radius_um=R_p,
         )
 
     @classmethod
@@ -331,12 +365,15 @@ class Network:
         )
 
     @classmethod
-    def from_tracks(cls, tracks: Tracks, pillars_px: dict, row_width_um: float | None = None) -> "Network":
+    def from_tracks(cls, tracks: Tracks, pillars_px: dict, row_width_um: float | None = None,
+                    pillar_radius_px: float | None = None) -> "Network":
         """Network at the rest frame of measured tracks.
 
         ``pillars_px`` is ``summary["pillars"]``: ``{"left": [[y, x], ...], "right": [[y, x], ...]}``
         in px at rest (several points per pillar are averaged). Rest positions are the tracks'
-        ``reference_frame``; µm = px · ``tracks.pixel_size_um``.
+        ``reference_frame``; µm = px · ``tracks.pixel_size_um``. ``pillar_radius_px``
+        (``summary["pillar_tracking"]["radius_px"]``) makes the connectors attach on the rims
+        of the pillar tops (see the module docs).
         """
         if not isinstance(pillars_px, dict) or "left" not in pillars_px or "right" not in pillars_px:
             raise InputError(
@@ -356,4 +393,5 @@ class Network:
         return cls.from_grid(
             rest, tracks.row, tracks.col, axis_yx=tracks.axis_yx, pillar_left_um=pl, pillar_right_um=pr,
             node_id=tracks.track_id, row_width_um=row_width_um,
+            pillar_radius_um=float(pillar_radius_px or 0.0) * px,
         )

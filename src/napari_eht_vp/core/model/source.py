@@ -89,6 +89,7 @@ class NetworkSource:
             self.node_rest_px * px, R.ravel(), C.ravel(), axis_yx=a,
             pillar_left_um=np.asarray(p.pillar_left_yx, float) * px,
             pillar_right_um=np.asarray(p.pillar_right_yx, float) * px, row_width_um=W * px / rows,
+            pillar_radius_um=r * px,
         )
         self.time_s = np.asarray(p.time_s, float)
         self.sim_result = simulate(self.network, self.model_params, self.time_s, backend=backend)
