@@ -123,10 +123,11 @@ def _value_range(img, params: FlowParams):
 #: 99th percentile exceeds FALLBACK_P99 × the neighbour's + 0.5 (0–255 units): a localised
 #: failure (a region locked onto a wrong minimum) shows up in the tail of the residual. On
 #: real recordings the residual also grows naturally at the onset of a twitch (appearance
-#: changes), by up to ~1.9× per frame in the tail, so a few frames per beat are re-solved
-#: needlessly (2 of 29 on the real example recording); the lower residual is kept either way.
-FALLBACK_MEAN = 1.25
-FALLBACK_P99 = 1.5
+#: changes), by up to ~1.4× (mean) and ~1.9× (tail) per frame, so an occasional frame is
+#: re-solved needlessly; if the full-pyramid solve finds no lower residual the warm result
+#: is kept without trying a cold start.
+FALLBACK_MEAN = 1.4
+FALLBACK_P99 = 2.0
 
 
 def _solve(I0, I1, p, init, vr, prev_res, t, record):
@@ -152,6 +153,8 @@ def _solve(I0, I1, p, init, vr, prev_res, t, record):
                            info=st2, full_pyramid=True)
             its += st2["iterations"]
             r2 = (st2["residual"], st2["residual_p99"])
+            if how == "full_pyramid" and r2[1] > 0.98 * res[1]:
+                break  # no better minimum from the full pyramid: the warm start was right
             if r2[1] < res[1]:
                 flow, res = f2, r2
             if not bad(res):
