@@ -17,6 +17,9 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-cols", type=int, default=15, help="subsample the VP grid to at most this many columns (default 15)")
     p.add_argument("--heldout", default="auto",
                    help="'auto' (last beat, or last 25%% of frames with < 2 beats), 'none', or a fraction of frames")
+    p.add_argument("--force-weight", default="1",
+                   help="extra weight of the pillar-force block: 1 = pure noise weighting (default), "
+                        "'balanced' = as much total weight as all displacements together")
     p.add_argument("--no-figures", action="store_true", help="write report.json/report.md only")
     p.add_argument("--quiet", action="store_true", help="no progress messages")
 
@@ -55,7 +58,15 @@ def _options(args):
             from ..core.errors import InputError
 
             raise InputError(f"--heldout must be 'auto', 'none' or a fraction in (0, 0.9), got {args.heldout!r}.")
-    return FitOptions(max_rows=args.max_rows, max_cols=args.max_cols, heldout=held)
+    fw = args.force_weight
+    if fw != "balanced":
+        try:
+            fw = float(fw)
+        except ValueError:
+            from ..core.errors import InputError
+
+            raise InputError(f"--force-weight must be a positive number or 'balanced', got {args.force_weight!r}.")
+    return FitOptions(max_rows=args.max_rows, max_cols=args.max_cols, heldout=held, force_weight=fw)
 
 
 def _say(args):

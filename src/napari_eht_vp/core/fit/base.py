@@ -371,6 +371,11 @@ class FitOptions:
     fit_hill : also fit the Hill exponents of rise and decay.
     max_nfev : trust-region iterations per fit.
     E_kPa_fixed : when the absolute scale is unidentifiable (no pillar stiffness), E is held here.
+    force_weight : extra weight of the pillar-deflection (force) block. 1 = pure noise weighting
+        (optimal when the model can describe the data); "balanced" = the force block weighs as
+        much in total as the displacement block (a few hundred force samples against tens of
+        thousands of displacement samples would otherwise let an imperfect model trade the
+        force away for small displacement gains). Statistics (scores, BIC) use the same weights.
     """
 
     max_rows: int | None = 5
@@ -379,6 +384,7 @@ class FitOptions:
     fit_hill: bool = True
     max_nfev: int = 40
     E_kPa_fixed: float = 10.0
+    force_weight: float | str = 1.0
 
 
 def build_problem(run: RunData, options: FitOptions | None = None, model=None) -> FitProblem:
@@ -405,10 +411,10 @@ def build_problem(run: RunData, options: FitOptions | None = None, model=None) -
         sub.col = np.searchsorted(np.unique(sub.col), sub.col)
         network = Network.from_tracks(sub, pillars)
         model = NetworkModel(network, m.time_s, m.reference_frame)
-    return make_problem(m, model, opt.heldout)
+    return make_problem(m, model, opt.heldout, opt.force_weight)
 
 
-def make_problem(m: Measured, model, heldout: str | float = "auto") -> FitProblem:
+def make_problem(m: Measured, model, heldout: str | float = "auto", force_weight: float | str = 1.0) -> FitProblem:
     """The least-squares problem for measured data ``m`` and a forward model.
 
     Detects beats, splits train/held-out frames, estimates the noise and fixes the pillar
@@ -423,8 +429,16 @@ def make_problem(m: Measured, model, heldout: str | float = "auto") -> FitProble
         fixed["pillar_k_uN_per_um"] = float(kl)
         if abs(kr - kl) > 1e-9 * abs(kl):
             fixed["pillar_k_right_uN_per_um"] = float(kr)
+    w = 1.0
+    if m.deflection_um is not None:
+        if force_weight == "balanced":
+            w = math.sqrt(m.n_nodes)  # N nodes × 2 components vs 2 pillars per frame
+        else:
+            w = float(force_weight)
+            if not w > 0:
+                raise InputError(f"force_weight must be > 0 or 'balanced', got {force_weight!r}.")
     return FitProblem(measured=m, model=model, noise=noise, train=train, heldout=held, split_text=text,
-                      fixed=fixed, beats=beats)
+                      fixed=fixed, beats=beats, deflection_weight=w)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -548,7 +562,7 @@ def _unweighted(problem: FitProblem, pred: Prediction) -> np.ndarray:
     f = problem.train
     parts = [(pred.disp_um[f] / problem.noise.sigma_disp_um).ravel()]
     if problem.has_deflection and pred.deflection_um is not None:
-        parts.append((pred.deflection_um[f] / problem.noise.sigma_defl_um).ravel())
+        parts.append((problem.deflection_weight * pred.deflection_um[f] / problem.noise.sigma_defl_um).ravel())
     out = np.concatenate(parts)
     return np.where(np.isfinite(out), out, 0.0)
 

@@ -44,7 +44,7 @@ from .problem import FitProblem, FreeParam
 class DiagnoseOptions:
     """Thresholds of the diagnosis (see module docstring)."""
 
-    n_refit: int = 3
+    n_refit: int = 2
     alpha: float = 1e-3
     min_remaining: float = 0.02
     min_explained: float = 0.02

@@ -464,6 +464,8 @@ class FitProblem:
 
     ``fixed`` holds values of parameters that are not fitted (e.g. the known pillar
     stiffness, or the thickness); they are merged under the free values for every call.
+    ``deflection_weight`` multiplies the weight of the pillar-deflection (force) block
+    (1 = pure noise weighting; see :class:`~.base.FitOptions` ``force_weight``).
     """
 
     measured: Measured
@@ -476,6 +478,7 @@ class FitProblem:
     beats: Beats | None = None
     n_calls: int = 0
     use_deflection: bool = True
+    deflection_weight: float = 1.0
 
     def __post_init__(self):
         self._cache_key = None
@@ -507,7 +510,7 @@ class FitProblem:
             pd = pred.deflection_um
             if pd is None:
                 raise InputError("the forward model returned no pillar deflection but the data have one.")
-            parts.append(((m.deflection_um[f] - pd[f]) / self.noise.sigma_defl_um).ravel())
+            parts.append((self.deflection_weight * (m.deflection_um[f] - pd[f]) / self.noise.sigma_defl_um).ravel())
         r = np.concatenate(parts)
         if not np.all(np.isfinite(r)):
             r = np.where(np.isfinite(r), r, 1e6)
