@@ -34,8 +34,8 @@ def test_template_force_within_3_percent(rec):
     pp = PillarParams(**sp.pillar_points(), stiffness_uN_per_um=K)
     pt = track_pillars(rec.frames, pp, 0, sp.fps, sp.pixel_size_um)
     assert pt.method == "template"
-    # the automatic disc reaches just past the pillar-top edge
-    assert sp.pillar_radius_px - 3 < pt.radius_px["left"] < sp.pillar_radius_px + 4
+    # the automatic disc stays on the pillar top, inside its edge
+    assert 0.6 * sp.pillar_radius_px < pt.radius_px["left"] < sp.pillar_radius_px
     f = force_trace(pt, pp)
     truth = rec.truth.force_uN(K)
     peak_true = truth.force_uN.max()
@@ -139,8 +139,10 @@ def test_points_from_label_mask_and_radius_estimate():
     pts, radius = pillar_points_from_mask(sp.pillar_mask())
     np.testing.assert_allclose(pts["left"][0], sp.pillar_left_yx, atol=0.05)
     np.testing.assert_allclose(pts["right"][0], sp.pillar_right_yx, atol=0.05)
-    assert radius == pytest.approx(sp.pillar_radius_px + 2, abs=1.0)
+    assert radius == pytest.approx(0.85 * sp.pillar_radius_px, abs=1.0)
     frame = generate(sp).frames[0]
-    assert abs(estimate_pillar_radius(frame, sp.pillar_left_yx) - sp.pillar_radius_px) < 3.5
+    # the strongest edge: the inner or the outer edge of the pillar top's dark ring
+    est = estimate_pillar_radius(frame, sp.pillar_left_yx)
+    assert sp.pillar_radius_px - sp.pillar_ring_px - 1.5 < est < sp.pillar_radius_px + 1.5
     with pytest.raises(InputError, match="labelled 2"):
         pillar_points_from_mask(np.ones((20, 20), np.uint8))

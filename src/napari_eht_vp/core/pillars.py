@@ -1,7 +1,7 @@
 """Pillar tracking with sub-pixel precision, deflection and force.
 
 Each pillar is given by one or more points on its top (px, at rest). Around every point a
-disc of radius ``radius_px`` (just containing the pillar-top edge) is tracked as a *rigid* patch against
+disc of radius ``radius_px`` (on the pillar top, inside its edge) is tracked as a *rigid* patch against
 the reference (rest) frame; the pillar's displacement is the mean over its points.
 
 Methods (``PillarParams.method``)
@@ -102,10 +102,12 @@ class PillarParams(Params):
         when no stiffness is given (see :func:`pillar_stiffness_from_geometry`).
     method : "auto" | "template" | "phase" | "flow".
     radius_px : radius (px) of the disc tracked around each point. None (default) = automatic:
-        the pillar-top edge is found in the reference frame (:func:`estimate_pillar_radius`) and
-        the disc reaches just past it, so the sharp edge of the pillar top is inside the
-        template (that edge carries most of the sub-pixel information; the Huber weights
-        discount the few static background pixels included).
+        ``edge_fraction`` × the radius of the pillar-top edge found in the reference frame
+        (:func:`estimate_pillar_radius`). The disc then stays on the rigid pillar top: what
+        lies just outside its edge (tissue wrapped around the pillar, the out-of-focus pillar
+        body, which bends less than the top) does not follow the top and biases the estimate
+        low — by 8–14 % on the real example movie (see docs/tracking.md).
+    edge_fraction : see ``radius_px`` (default 0.85).
     max_radius_px : largest pillar radius considered by the automatic search (px).
     """
 
@@ -121,6 +123,7 @@ class PillarParams(Params):
     thickness_um: float | None = None
     method: str = "auto"
     radius_px: float | None = None
+    edge_fraction: float = 0.85
     max_radius_px: float = 80.0
 
     def validate(self, shape_yx=None) -> "PillarParams":
@@ -128,6 +131,8 @@ class PillarParams(Params):
             raise InputError(f"Pillar method must be one of {PILLAR_METHODS}, got {self.method!r}.")
         if self.radius_px is not None and not self.radius_px >= 1:
             raise InputError(f"Pillar patch radius must be >= 1 px (got {self.radius_px}).")
+        if not 0 < self.edge_fraction <= 1.5:
+            raise InputError(f"Pillar edge_fraction must be in (0, 1.5] (got {self.edge_fraction}).")
         for side in ("left", "right"):
             pts = getattr(self, side)
             if pts is None:
@@ -168,12 +173,12 @@ class PillarParams(Params):
         return AUTO_METHOD if self.method == "auto" else self.method
 
 
-def pillar_points_from_mask(labels, radius_fraction: float = 1.0, pad_px: float = 2.0) -> tuple[dict, float]:
+def pillar_points_from_mask(labels, radius_fraction: float = 0.85) -> tuple[dict, float]:
     """Pillar points from a label image (1 = left pillar, 2 = right pillar).
 
     Returns ``({"left": [[cy, cx]], "right": [[cy, cx]]}, radius_px)``: the label centroids and
-    ``radius_fraction`` × the equivalent-disc radius of the larger label + ``pad_px`` (the disc
-    then holds the pillar-top edge, see :class:`PillarParams`).
+    ``radius_fraction`` × the equivalent-disc radius sqrt(area/π) of the smaller label (a disc
+    on the pillar top, inside its edge; see :class:`PillarParams`).
     """
     lab = np.asarray(labels)
     if lab.ndim == 3:
@@ -188,16 +193,15 @@ def pillar_points_from_mask(labels, radius_fraction: float = 1.0, pad_px: float 
         cy, cx = ndi.center_of_mass(m)
         out[side] = [[float(cy), float(cx)]]
         radii.append(np.sqrt(m.sum() / np.pi))
-    return out, float(max(1.0, radius_fraction * max(radii) + pad_px))
+    return out, float(max(1.0, radius_fraction * min(radii)))
 
 
-def estimate_pillar_radius(image, center_yx, max_radius_px: float = 80.0, min_radius_px: float = 4.0,
-                           pad_px: float = 2.5) -> float:
-    """Radius (px) of a disc around ``center_yx`` that just contains the pillar-top edge.
+def estimate_pillar_radius(image, center_yx, max_radius_px: float = 80.0, min_radius_px: float = 4.0) -> float:
+    """Radius (px) of the pillar-top edge around ``center_yx``.
 
     The edge is the radius of the strongest angle-averaged radial intensity gradient
     (|mean over 72 directions of ∂I/∂r|, image smoothed with σ = 1 px) between
-    ``min_radius_px`` and ``max_radius_px``; ``pad_px`` is added to include the whole edge.
+    ``min_radius_px`` and ``max_radius_px``.
     """
     img = ndi.gaussian_filter(np.asarray(image, np.float64), 1.0)
     c = np.asarray(center_yx, float)
@@ -217,8 +221,7 @@ def estimate_pillar_radius(image, center_yx, max_radius_px: float = 80.0, min_ra
     prof = np.nan_to_num(prof, nan=float(np.nanmean(prof)))
     g = np.abs(np.gradient(prof, r))
     ok = r >= min_radius_px
-    r_edge = float(r[ok][np.argmax(g[ok])])
-    return r_edge + pad_px
+    return float(r[ok][np.argmax(g[ok])])
 
 
 def disc_points(center_yx, radius_px: float) -> np.ndarray:
@@ -465,14 +468,14 @@ def track_pillars(frames, params: PillarParams, reference: int, fps: float, pixe
 
 
 def resolve_radius(frames, params: PillarParams, reference: int) -> dict:
-    """Disc radius (px) per pillar: ``params.radius_px`` or the automatic estimate (mean over
-    the pillar's points) on the reference frame."""
+    """Disc radius (px) per pillar: ``params.radius_px``, or ``params.edge_fraction`` × the
+    pillar-top edge radius found on the reference frame (mean over the pillar's points)."""
     if params.radius_px is not None:
         return {"left": float(params.radius_px), "right": float(params.radius_px)}
     img = np.asarray(frames[int(reference)], np.float64)
     pts = params.points()
-    return {side: float(np.mean([estimate_pillar_radius(img, c, params.max_radius_px) for c in pts[side]]))
-            for side in ("left", "right")}
+    return {side: float(max(3.0, params.edge_fraction * np.mean(
+        [estimate_pillar_radius(img, c, params.max_radius_px) for c in pts[side]]))) for side in ("left", "right")}
 
 
 def pillar_flow_points(params: PillarParams, radius: dict) -> tuple[np.ndarray, np.ndarray]:

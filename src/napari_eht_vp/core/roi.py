@@ -182,7 +182,7 @@ def suggest_roi(
     cleaned by a morphological opening and closing, small holes (< 1 % of the image) are
     filled, and the connected component crossing the pillar segment (without pillars: the one
     covering most of the image centre) is kept. With pillars the ROI is cut perpendicular to the axis just inside each pillar top
-    (at the pillar-top radius found by :func:`core.pillars.estimate_pillar_radius` + 2 px, or
+    (at the pillar-top edge radius found by :func:`core.pillars.estimate_pillar_radius` + 4 px, or
     ``exclude_pillars_px`` from the pillar centre), so it covers the tissue *between* the
     pillars. Finally the outline is smoothed and simplified (``cv2.approxPolyDP``, tolerance
     ``simplify_px``, default 1.5 px).
@@ -243,8 +243,8 @@ def suggest_roi(
 
             img0 = stack.mean(0)
             cap = 0.4 * dist
-            cut_l = min(cap, estimate_pillar_radius(img0, left, max_radius_px=cap) + 2.0)
-            cut_r = min(cap, estimate_pillar_radius(img0, right, max_radius_px=cap) + 2.0)
+            cut_l = min(cap, estimate_pillar_radius(img0, left, max_radius_px=cap) + 4.0)
+            cut_r = min(cap, estimate_pillar_radius(img0, right, max_radius_px=cap) + 4.0)
         yy, xx = np.mgrid[0:Y, 0:X]
         sax = (yy - left[0]) * axis[0] + (xx - left[1]) * axis[1]
         mask &= (sax >= cut_l) & (sax <= dist - cut_r)
