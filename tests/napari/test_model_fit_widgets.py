@@ -87,9 +87,9 @@ def test_fit_widget_runs_loop_shows_steps_residual_and_exports(viewer_run, qtbot
     assert w.runner.last_state == "done", w.runner.status.text()
     rep = w.result["report"]
     assert w.table.rowCount() == 1 + len(rep.steps)
-    assert float(w.table.item(0, 2).text()) == pytest.approx(rep.base_fit.rms_train_um, rel=1e-3)
+    assert float(w.table.item(0, 2).text()) == pytest.approx(rep.base_fit.rms_train_um, rel=1e-2)
     last = w.table.item(w.table.rowCount() - 1, 2).text()
-    assert last.endswith(f"{rep.final_fit.rms_train_um:.4g}")
+    assert last.endswith(f"{rep.final_fit.rms_train_um:.3g}")
     # residual vectors: one per node and frame, at the measured positions, measured − model
     layer = [lyr for lyr in viewer.layers if L.role_of(lyr) == "residual"][0]
     m = rep.problem.measured

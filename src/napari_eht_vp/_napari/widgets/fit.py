@@ -96,8 +96,8 @@ def write_report_task(report, out_dir, progress=None):
 class FitWidget(WorkflowWidget):
     """Closed-loop fit and diagnosis with a step table, residual vectors and a residual map."""
 
-    COLUMNS = (("step", "step"), ("chosen", "effect added"), ("train", "train RMS (µm)"),
-               ("heldout", "held-out RMS (µm)"))
+    COLUMNS = (("step", "step"), ("chosen", "effect\nadded"), ("train", "RMS train\n(µm)"),
+               ("heldout", "RMS held-out\n(µm)"))
 
     def __init__(self, napari_viewer, parent=None):
         super().__init__(napari_viewer, parent)
@@ -126,8 +126,8 @@ class FitWidget(WorkflowWidget):
         self.table.setHorizontalHeaderLabels([c[1] for c in self.COLUMNS])
         self.table.setEditTriggers(QAbstractItemView.EditTrigger.NoEditTriggers)
         header = self.table.horizontalHeader()
-        header.setSectionResizeMode(QHeaderView.ResizeMode.Stretch)
-        header.setSectionResizeMode(0, QHeaderView.ResizeMode.ResizeToContents)
+        header.setSectionResizeMode(QHeaderView.ResizeMode.ResizeToContents)
+        header.setStretchLastSection(True)
         self.table.verticalHeader().setVisible(False)
         self.table.setWordWrap(False)
         self.table.setMinimumHeight(120)
@@ -259,15 +259,15 @@ def _pyplot_interactive() -> bool:
 
 
 def _before_after(before, after) -> str:
-    """'before → after' (µm), or just 'after' for the base fit."""
+    """'before→after' (µm, 3 significant digits), or just 'after' for the base fit."""
     if before is None or not math.isfinite(float(before)):
-        return _f(after)
-    return f"{_f(before)} → {_f(after)}"
+        return _f(after, 3)
+    return f"{_f(before, 3)}→{_f(after, 3)}"
 
 
-def _f(v) -> str:
+def _f(v, digits: int = 4) -> str:
     try:
         v = float(v)
     except (TypeError, ValueError):
         return str(v)
-    return "—" if not math.isfinite(v) else f"{v:.4g}"
+    return "—" if not math.isfinite(v) else f"{v:.{digits}g}"
