@@ -62,7 +62,7 @@ def test_loop_names_the_hidden_effect(effect, values, tol, magnitude, seed):
 def test_null_case_adds_nothing(seed):
     rep, _ = _loop(None, seed)
     assert rep.effects_added == [], rep.verdict
-    assert rep.verdict == "no missing effect found"
+    assert rep.verdict.startswith("no missing effect found")
     # the base model explains the data down to about the noise floor
     floor = rep.problem.noise.sigma_disp_um * np.sqrt(2)
     assert rep.rms_after_um < 2.0 * floor

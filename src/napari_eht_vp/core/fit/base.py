@@ -571,7 +571,12 @@ def base_params_for(problem: FitProblem, start: dict, options: FitOptions | None
     opt = options or FitOptions()
     k_known = "pillar_k_uN_per_um" in problem.fixed
     rate = start.get("rate_hz", 0.0)
-    return base_free_params(start, fit_rate=rate > 0 and (problem.beats is not None and problem.beats.peaks.size >= 2),
+    # the beat rate is fitted only when the training frames hold >= 2 beats; otherwise it stays
+    # at the rate measured from the beat timing (the fit could not constrain it)
+    n_train_beats = 0
+    if problem.beats is not None and problem.beats.peaks.size:
+        n_train_beats = int(np.sum(problem.train[problem.beats.peaks]))
+    return base_free_params(start, fit_rate=rate > 0 and n_train_beats >= 2,
                             fit_k=not k_known, fit_E=k_known, fit_hill=opt.fit_hill)
 
 

@@ -49,7 +49,7 @@ class DiagnoseOptions:
     min_remaining: float = 0.02
     min_explained: float = 0.02
     bic_threshold: float = 10.0
-    min_heldout_gain: float = 0.05
+    min_heldout_gain: float = 0.10
     min_z: float = 3.0
     max_effects: int = 3
     max_nfev: int = 30

@@ -150,6 +150,12 @@ def run_loop(run: RunData | None = None, fit_options: FitOptions | None = None,
         verdict += ". No further significant effect."
     else:
         verdict = "no missing effect found"
+    floor = problem.noise.sigma_disp_um * math.sqrt(2.0)
+    peak = max(problem.measured.peak_disp_um(), 1e-12)
+    if current.rms_train_um > 2.0 * floor:
+        verdict += (f" Note: the model still leaves {current.rms_train_um:.3g} µm RMS ({100 * current.rms_train_um / peak:.0f} % "
+                    f"of the peak displacement, {current.rms_train_um / floor:.1f}× the noise floor of {floor:.3g} µm): "
+                    "the data hold structure that no effect of the library explains; see the residual patterns.")
     nd = [{"effect": k, "note": v} for k, v in not_dist.items()]
     rep = LoopReport(problem, base, current, steps, added, verdict, nd, time.perf_counter() - t0,
                      run_path=None if run is None else str(run.path),
