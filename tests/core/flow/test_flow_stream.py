@@ -192,3 +192,16 @@ def test_warm_start_falls_back_on_large_jumps(synth, texture):
     print(f"large jumps: restarts at {info.get('restarts')}, RMS EPE per frame {np.round(errs, 4).tolist()}")
     assert info.get("restarts")
     assert max(errs) < 0.03
+
+
+def test_video_and_dask_inputs(beating):
+    _, frames = beating
+    video_mod = pytest.importorskip("napari_eht_vp.core.video")
+    da = pytest.importorskip("dask.array")
+    p = FlowParams(method="dis")
+    ref = dict(iter_flows(frames[:4], p, reference=0))
+    vid = dict(iter_flows(video_mod.Video.from_array(frames[:4], fps=30.0), p, reference=0))
+    lazy = dict(iter_flows(da.from_array(frames[:4], chunks=(1, 32, 64)), p, reference=0, bbox=(0, 64, 0, 192)))
+    for t in range(4):
+        np.testing.assert_array_equal(vid[t], ref[t])
+        np.testing.assert_array_equal(lazy[t], ref[t])
