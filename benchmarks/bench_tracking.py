@@ -82,11 +82,130 @@ def bench_vps(peaks, noises, methods, inset=5.0):
                           f"{np.sqrt(e2.max()):.3f} | {dt:.3f} |")
 
 
+def real_data(data_dir, fig_dir, run_dir):
+    """Run the default pipeline on the real example movie; print the numbers of
+    docs/real_data.md and write its figures (force/displacement traces with beats; displacement
+    map and VP quiver at the force peak)."""
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import tifffile
+
+    from napari_eht_vp.core.flow import compute_flow
+    from napari_eht_vp.core.pipeline import mean_displacement_um, run_track
+    from napari_eht_vp.core.pillars import pillar_points_from_mask
+    from napari_eht_vp.core.video import read_video
+
+    data_dir, fig_dir = Path(data_dir), Path(fig_dir)
+    movie = data_dir / "microbundle_real_100f.tif"
+    pts, radius = pillar_points_from_mask(tifffile.imread(data_dir / "microbundle_real_100f_pillars.tif"))
+    t0 = time.perf_counter()
+    res = run_track(movie, auto_roi=True, pillars=PillarParams(**pts, radius_px=radius, stiffness_uN_per_um=2.677),
+                    fps=30.0, pixel_size_um=4.0, out_dir=run_dir)
+    wall = time.perf_counter() - t0
+    s = res.summary
+    print(f"\n### Real movie ({movie.name}), default settings, {wall:.0f} s wall time\n")
+    print("reference frame", s["reference_frame"], s["reference_info"], "flow bbox", s["flow"]["bbox"])
+    print("pillar tracking", {k: v for k, v in s["pillar_tracking"].items() if k != "params"})
+    print("quality", s["quality"])
+    for key, b in res.beats.items():
+        print(f"\n{key} ({b.unit}): {b.n_beats} beats ({b.n_complete} complete), rate {b.rate_hz:.3f} Hz")
+        print("| beat | onset s | peak s | amplitude | TTP s | RT50 s | RT90 s | FWHM s | max contr. vel. /s | max relax. vel. /s |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
+        for r in b.beats:
+            print(f"| {r['beat']} | {r['onset_s']:.3f} | {r['peak_s']:.3f} | {r['amplitude']:.3f} | {r['time_to_peak_s']:.3f} | "
+                  f"{r['rt50_s']:.3f} | {r['rt90_s']:.3f} | {r['fwhm_s']:.3f} | {r['max_contraction_velocity']:.2f} | "
+                  f"{r['max_relaxation_velocity']:.2f} |")
+        m = b.mean
+        print(f"| mean | | | {m['amplitude']:.3f} | {m['time_to_peak_s']:.3f} | {m['rt50_s']:.3f} | {m['rt90_s']:.3f} | "
+              f"{m['fwhm_s']:.3f} | {m['max_contraction_velocity']:.2f} | {m['max_relaxation_velocity']:.2f} |")
+
+    # figure 1: traces
+    f = res.force
+    tr = res.tracks
+    t = tr.time_s
+    fig, ax = plt.subplots(2, 1, figsize=(8, 5.2), sharex=True)
+    ax[0].plot(t, f.force_left_uN, lw=1, label="left pillar")
+    ax[0].plot(t, f.force_right_uN, lw=1, label="right pillar")
+    ax[0].plot(t, f.force_uN, "k", lw=1.8, label="tissue (mean)")
+    fb = res.beats["force"]
+    ax[0].plot(t, fb.baseline, "k:", lw=0.8, label="baseline")
+    for r in fb.beats:
+        ax[0].axvline(r["onset_s"], color="0.7", lw=0.8)
+        ax[0].plot(r["peak_s"], r["peak_value"], "rv", ms=6)
+    ax[0].set_ylabel("force (µN)")
+    ax[0].legend(fontsize=8, ncol=4, loc="upper right")
+    ax[0].set_title(f"{fb.n_beats} beats, {fb.rate_hz:.2f} Hz, peak force {fb.mean['amplitude']:.1f} µN "
+                    f"(k = 2.677 µN/µm)", fontsize=10)
+    d = mean_displacement_um(tr)
+    db = res.beats["displacement"]
+    ax[1].plot(t, d, "C2", lw=1.5)
+    for r in db.beats:
+        ax[1].plot(r["peak_s"], r["peak_value"], "rv", ms=6)
+    ax[1].set_ylabel("mean VP displacement (µm)")
+    ax[1].set_xlabel("time (s)")
+    ax[1].set_title(f"{db.n_beats} beats, {db.rate_hz:.2f} Hz", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(fig_dir / "real_data_traces.png", dpi=90)
+    plt.close(fig)
+
+    # figure 2: displacement map and quiver at the force peak
+    v = read_video(movie)
+    ref = tr.reference_frame
+    k = int(np.argmax(f.force_uN))
+    y0, y1, x0, x1 = s["flow"]["bbox"]
+    flow = compute_flow(v.frame(ref)[y0:y1, x0:x1], v.frame(k)[y0:y1, x0:x1], FlowParams())
+    mag = np.hypot(flow[..., 0], flow[..., 1]) * 4.0
+    from napari_eht_vp.core.roi import roi_mask
+
+    mask = roi_mask(s["roi"], v.shape[1:])[y0:y1, x0:x1]
+    fig, ax = plt.subplots(1, 2, figsize=(11, 3.9))
+    ax[0].imshow(v.frame(ref), cmap="gray")
+    im = ax[0].imshow(np.ma.masked_where(~mask, mag), cmap="magma", extent=(x0 - 0.5, x1 - 0.5, y1 - 0.5, y0 - 0.5),
+                      alpha=0.85)
+    roi = np.asarray(s["roi"])
+    ax[0].plot(np.r_[roi[:, 1], roi[0, 1]], np.r_[roi[:, 0], roi[0, 0]], "c-", lw=0.8)
+    fig.colorbar(im, ax=ax[0], fraction=0.03, label="|displacement| (µm)")
+    ax[0].set_title(f"TV-L1 displacement at the force peak (frame {k} vs rest frame {ref})", fontsize=9)
+    ax[1].imshow(v.frame(ref), cmap="gray")
+    p0 = tr.positions_px[ref]
+    dk = tr.positions_px[k] - p0
+    good = tr.quality >= 0.5
+    scale = 10.0
+    ax[1].quiver(p0[good, 1], p0[good, 0], dk[good, 1] * scale, -dk[good, 0] * scale, color="yellow", angles="xy",
+                 scale_units="xy", scale=1, width=0.004)
+    ax[1].quiver(p0[~good, 1], p0[~good, 0], dk[~good, 1] * scale, -dk[~good, 0] * scale, color="red",
+                 angles="xy", scale_units="xy", scale=1, width=0.004)
+    pr = res.pillars
+    for j, c in enumerate(pr.centers_rest_px):
+        dp = pr.displacement_px[k, j]
+        ax[1].arrow(c[1], c[0], dp[1] * scale, dp[0] * scale, color="cyan", width=2.0, length_includes_head=True)
+    ax[1].set_title(f"VP displacement ×{scale:g} (red: quality < 0.5), pillars (cyan)", fontsize=9)
+    for a in ax:
+        a.set_xlim(0, v.shape[2])
+        a.set_ylim(400, 130)
+        a.set_xticks([])
+        a.set_yticks([])
+    fig.tight_layout()
+    fig.savefig(fig_dir / "real_data_displacement.png", dpi=90)
+    plt.close(fig)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="fewer cases")
+    ap.add_argument("--real-data", default=None, metavar="DIR",
+                    help="instead: run the real example movie in DIR (../shared/data) and write docs figures")
+    ap.add_argument("--fig-dir", default="docs", help="where --real-data writes its PNGs")
+    ap.add_argument("--run-dir", default="/tmp/eht-vp-real-run", help="where --real-data writes its run folder")
     args = ap.parse_args()
     warnings.simplefilter("ignore")
+    if args.real_data:
+        real_data(args.real_data, args.fig_dir, args.run_dir)
+        return
     if args.quick:
         bench_pillars([1.5], [0.003])
         bench_vps([8.0], [0.002], ["tvl1"])

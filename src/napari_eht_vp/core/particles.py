@@ -253,13 +253,19 @@ def make_grid(roi_polygon_yx, axis_yx, params: GridParams | None = None, pixel_s
         s_use = s_fine[usable]
         s_lo, s_hi = float(s_use.min()), float(s_use.max())
         # the distance transform is approximate (pixel centres): move the ends inwards until the
-        # exact inset holds there
-        for _ in range(40):
-            if s_hi <= s_lo or extent(s_lo, exact=True) is not None:
+        # exact inset holds there with a usable width
+        need = max(params.min_width_fraction * width.max() if rows > 1 else 0.0, float(rows - 1))
+
+        def good(s):
+            e = extent(s, exact=True)
+            return e is not None and e[1] - e[0] >= need
+
+        for _ in range(80):
+            if s_hi <= s_lo or good(s_lo):
                 break
             s_lo += 0.25
-        for _ in range(40):
-            if s_hi <= s_lo or extent(s_hi, exact=True) is not None:
+        for _ in range(80):
+            if s_hi <= s_lo or good(s_hi):
                 break
             s_hi -= 0.25
         if cols > 1 and (s_hi - s_lo) / (cols - 1) < 1.0:
