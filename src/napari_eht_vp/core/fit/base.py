@@ -166,7 +166,7 @@ def _interior(x, lb, ub):
 
 
 def least_squares_fit(problem: FitProblem, free: Sequence[FreeParam], start: dict,
-                      max_nfev: int = 60, ftol: float = 1e-5, xtol: float = 1e-5) -> FitResult:
+                      max_nfev: int = 60, ftol: float = 1e-3, xtol: float = 1e-4) -> FitResult:
     """Fit ``free`` parameters of ``problem`` from ``start`` (a complete values dict).
 
     ``max_nfev`` bounds the number of trust-region iterations (each costs 1 + p model runs).

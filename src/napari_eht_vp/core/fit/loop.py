@@ -153,7 +153,7 @@ def run_loop(run: RunData | None = None, fit_options: FitOptions | None = None,
     floor = problem.noise.sigma_disp_um * math.sqrt(2.0)
     peak = max(problem.measured.peak_disp_um(), 1e-12)
     if current.rms_train_um > 2.0 * floor:
-        verdict += (f" Note: the model still leaves {current.rms_train_um:.3g} µm RMS ({100 * current.rms_train_um / peak:.0f} % "
+        verdict += ("" if verdict.endswith(".") else ".") + (f" Note: the model still leaves {current.rms_train_um:.3g} µm RMS ({100 * current.rms_train_um / peak:.0f} % "
                     f"of the peak displacement, {current.rms_train_um / floor:.1f}× the noise floor of {floor:.3g} µm): "
                     "the data hold structure that no effect of the library explains; see the residual patterns.")
     nd = [{"effect": k, "note": v} for k, v in not_dist.items()]

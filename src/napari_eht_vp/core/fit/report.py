@@ -61,8 +61,10 @@ def describe_pattern(problem: FitProblem, spatial: np.ndarray) -> tuple[str, flo
         c = abs(float(np.sum(v * t)))
         if c > best_c:
             best, best_c = name, c
-    if best_c < 0.5:
+    if best_c < 0.4:
         return "irregular pattern (no simple template)", best_c
+    if best_c < 0.7:
+        return f"mixed pattern (closest template: {best})", best_c
     return best, best_c
 
 
