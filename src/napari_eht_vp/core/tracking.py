@@ -17,7 +17,7 @@ bounding box + ``FlowParams.roi_margin_px``) only.
 Quality score
 -------------
 For every particle and frame the *photometric residual* of its neighbourhood is measured:
-the reference frame in a disc of radius ``quality_radius_px`` around x0 is compared with
+the reference frame in a disc of radius ``quality_radius_px`` (5 px) around x0 is compared with
 frame t sampled at the tracked positions of the same pixels (``p + u_t(p)`` in reference
 mode, i.e. with the local deformation; rigidly shifted by the particle's displacement in
 frame-to-frame mode). The residual is the standard deviation of the difference (so a uniform
@@ -339,7 +339,7 @@ def track_points(
     progress: Callable[[int, int], None] | None = None,
     cache: FlowCache | None = None,
     quality: bool = True,
-    quality_radius_px: float = 3.0,
+    quality_radius_px: float = 5.0,
     refine: bool = True,
     refine_radius_px: float = 12.0,
     mask=None,
@@ -527,7 +527,7 @@ def track_particles(
     progress: Callable[[int, int], None] | None = None,
     cache: FlowCache | None = None,
     quality: bool = True,
-    quality_radius_px: float = 3.0,
+    quality_radius_px: float = 5.0,
     refine: bool = True,
     refine_radius_px: float = 12.0,
     mask=None,
