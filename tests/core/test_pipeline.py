@@ -166,6 +166,28 @@ def test_auto_roi(rec):
     assert res.summary["roi"] is not None and res.tracks.n_tracks == 100
 
 
+def test_tilted_tissue_with_auto_roi():
+    # pillars on a line 18° off the image axes: grid, axis, deflection sign and force follow it
+    sp = SyntheticParams(shape_yx=(260, 420), n_frames=40, fps=100.0, noise_sigma=0.002, seed=4,
+                         pillar_left_yx=(80, 60), pillar_right_yx=(180, 360))
+    tw = HillTwitch.from_metrics(0.07, 0.05, 0.11, rate_hz=3.0, onset_s=0.03)
+    r = generate(sp, AnalyticContraction(sp, peak_displacement_px=4.0, twitch=tw))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = run_track(r.video, auto_roi=True, pillars=PillarParams(**sp.pillar_points(), stiffness_uN_per_um=2.0),
+                        flow=FlowParams(method="tvl1", reference_frame=0))
+    tr = res.tracks
+    np.testing.assert_allclose(tr.axis_yx, sp.axis_yx, atol=1e-9)
+    true = r.truth.positions_px(tr.positions_px[0])
+    assert float(np.sqrt(((tr.positions_px - true) ** 2).sum(-1).mean())) < 0.05
+    truth = r.truth.force_uN(2.0)
+    assert abs(res.force.force_uN.max() / truth.force_uN.max() - 1) < 0.03
+    # columns are perpendicular to the tilted axis
+    s_ = tr.positions_px[0] @ tr.axis_yx
+    for c in np.unique(tr.col):
+        assert np.ptp(s_[tr.col == c]) < 1e-6
+
+
 # -- real data ------------------------------------------------------------------------------------
 
 @pytest.mark.realdata
