@@ -548,6 +548,14 @@ def informed_start(problem: FitProblem, options: FitOptions | None = None) -> di
                 if not np.isfinite(den) or den <= 0:
                     continue
                 scale = max(float(a @ b) / den, 1e-3)
+                if problem.has_deflection and pred.deflection_um is not None:
+                    # the measured force is the most direct handle on the tension: take the
+                    # amplitude that reproduces the pillar deflections (both blocks are scored)
+                    ad = pred.deflection_um[problem.train].ravel()
+                    bd = m.deflection_um[problem.train].ravel()
+                    dd = float(ad @ ad)
+                    if np.isfinite(dd) and dd > 0:
+                        scale = max(float(ad @ bd) / dd, 1e-3)
                 v["peak_kPa"] = scale
                 cost = float(np.sum((b - scale * a) ** 2))
                 if cost < best_cost:
