@@ -129,7 +129,6 @@ class _Progress:
 
 def run(args) -> int:
     from ..core.flow import FlowParams
-    from ..core.particles import GridParams
     from ..core.pillars import PillarParams, pillar_points_from_mask
     from ..core.pipeline import run_track
     from ..core.session import Session

@@ -15,7 +15,6 @@ every pillar; raising any exception from it aborts the run (nothing is written).
 from __future__ import annotations
 
 import dataclasses
-import json
 import warnings
 from pathlib import Path
 from typing import Callable
@@ -23,13 +22,13 @@ from typing import Callable
 import numpy as np
 
 from .beats import BeatParams, BeatResult, beats_to_csv, detect_beats
-from .errors import InputError, MetadataError
+from .errors import InputError
 from .flow import FlowParams
 from .particles import GridParams, ParticleGrid, make_grid
 from .pillars import (PillarParams, PillarTracks, force_trace, pillar_flow_points, resolve_radius,
                       track_pillars)
 from .roi import check_roi, expand_bbox, roi_bbox, roi_mask, suggest_roi
-from .rundir import ForceTrace, RunData, make_summary, write_json, write_run
+from .rundir import ForceTrace, RunData, make_summary, write_run
 from .session import Session
 from .tracking import DOUBTFUL_QUALITY, FlowCache, resolve_reference, track_points
 from .tracks import Tracks, axis_from_points

@@ -242,20 +242,24 @@ def _bilinear(img, pts_yx):
 
 
 class _AffineRefiner:
-    """Local affine Lucas–Kanade correction of the flow around each point (reference mode).
+    """Local affine Lucas–Kanade fit around each point (reference mode), initialised by the flow.
 
     For point n with rest position x0 and patch pixels p (disc of radius R, inside ``mask``),
-    find a translation a and a 2×2 matrix B (and a brightness offset c) minimising, with
-    Huber weights w,
+    the dense flow u_t on the patch is replaced by its weighted least-squares affine fit
+    d0 + B0 (p − x0), which is then refined by minimising, with Huber weights w,
 
-        Σ_p w_p [ I_t(p + u_t(p) + a + B (p − x0)) − I_ref(p) − c ]²,
+        Σ_p w_p [ I_t(p + d + B (p − x0)) − I_ref(p) − c ]²
 
-    i.e. an affine correction of the dense flow u_t that only uses tissue pixels (the ROI).
-    The point moves to x0 + u_t(x0) + a. A correction larger than ``max_step_px`` or one from
-    fewer than 12 usable pixels is rejected (the flow value is kept).
+    over the translation d, the 2×2 matrix B and a brightness offset c (cubic-spline
+    interpolation, Gauss–Newton). The point moves to x0 + d. The flow only initialises the
+    fit, so its smoothing across the tissue edge (where the static background meets the
+    moving tissue) does not bias the result; only tissue (``mask``) pixels count. With
+    ``affine_init=False`` the correction is applied on top of the full dense flow instead.
+    A correction larger than ``max_step_px`` or one from fewer than 12 usable pixels is
+    rejected (the flow value is kept).
     """
 
-    def __init__(self, ref_img, local_pts, radius_px, mask=None, max_iter=6, max_step_px=1.0, tol_px=1e-3):
+    def __init__(self, ref_img, local_pts, radius_px, mask=None, max_iter=10, max_step_px=1.0, tol_px=1e-3):
         self.offs = _disc_offsets(radius_px)
         self.P = local_pts[:, None, :] + self.offs[None]  # (N, M, 2)
         coef = ndi.spline_filter(np.asarray(ref_img, np.float64), order=3)
@@ -276,12 +280,22 @@ class _AffineRefiner:
                                  / np.maximum(self.W0.sum(1), 1), 0))
         self.ref_std = np.maximum(std, 1e-6 * max(float(np.ptp(ref_img)), 1e-12))
 
-    def __call__(self, img, u_patch):
+    def __call__(self, img, u_patch, u_centre=None, affine_init=False):
         """Correction (N, 2) px and normalised residual ρ (N,) for frame crop ``img`` and the flow
         sampled at the patch pixels ``u_patch`` (N, M, 2)."""
         from numpy.linalg import LinAlgError
 
         N = self.P.shape[0]
+        if affine_init:
+            # replace the flow on the patch by its (weighted) least-squares affine fit
+            D0 = np.broadcast_to(self.offs[None], self.P.shape)
+            A = np.concatenate([np.ones(D0.shape[:-1] + (1,)), D0], -1)  # (N, M, 3)
+            Wt = self.W0 + 1e-9
+            AtA = np.einsum("nmi,nm,nmj->nij", A, Wt, A)
+            Atu = np.einsum("nmi,nm,nmk->nik", A, Wt, u_patch)
+            coef_aff = np.linalg.solve(AtA, Atu)  # (N, 3, 2)
+            u_patch = np.einsum("nmi,nik->nmk", A, coef_aff)
+            shift0 = coef_aff[:, 0, :] - (u_centre if u_centre is not None else coef_aff[:, 0, :])
         coef = ndi.spline_filter(np.asarray(img, np.float64), order=3)
         gyi, gxi = np.gradient(np.asarray(img, np.float64))
         Q0 = self.P + u_patch
@@ -320,6 +334,8 @@ class _AffineRefiner:
             a[idx] -= step
             active[idx[np.hypot(step[:, 0], step[:, 1]) < self.tol]] = False
         delta = a[:, 0:2].copy()
+        if affine_init:
+            delta = delta + shift0
         bad = ~self.usable | ~np.isfinite(delta).all(axis=1) | (np.hypot(delta[:, 0], delta[:, 1]) > self.max_step)
         delta[bad] = 0.0
         wsum = np.maximum(self.W0.sum(1), 1)
@@ -347,11 +363,11 @@ def track_points(
     """Positions of points ``(N, 2)`` [y, x] px (at rest, in the reference frame) in every frame.
 
     ``refine`` (reference mode only; True, False or a boolean (N,) selection of the points to
-    refine): correct the flow at each point by a local affine
-    Lucas–Kanade fit on a disc of ``refine_radius_px`` restricted to ``mask`` (bool (Y, X) image,
-    e.g. the ROI mask: pixels outside — background across the tissue edge — are ignored), see
+    refine): replace the flow at each point by a local affine Lucas–Kanade fit, initialised by
+    the flow, on a disc of ``refine_radius_px`` restricted to ``mask`` (bool (Y, X) image, e.g.
+    the ROI mask: pixels outside — background across the tissue edge — are ignored), see
     :class:`_AffineRefiner`. This removes the smoothing bias of the dense flow near the tissue
-    edge and its regularisation bias inside (measured in docs/tracking.md).
+    edge (measured in docs/tracking.md).
 
     ``frames`` is any (T, Y, X) array-like (read frame by frame). ``bbox`` = (y0, y1, x0, x1)
     px is the flow domain (default: the points' bbox + ``flow_params.roi_margin_px``). A
@@ -458,7 +474,7 @@ def track_points(
             if t != r and refiner is not None:
                 img = _crop(frames, t, bbox)
                 up = sample_flow(flow, refiner.P.reshape(-1, 2), order=3).reshape(refiner.P.shape)
-                d_sel, _rho, bad = refiner(img, up)
+                d_sel, _rho, bad = refiner(img, up, u_centre=pos[t][sel] - pts[sel], affine_init=True)
                 delta = np.zeros((N, 2))
                 delta[sel] = d_sel
                 pos[t] += delta
@@ -610,7 +626,8 @@ def retrack(cache: FlowCache, points_yx) -> np.ndarray:
                 pos[t] = pts + sample_flow(flow, local, order=3)
                 if refiner is not None:
                     up = sample_flow(flow, refiner.P.reshape(-1, 2), order=3).reshape(refiner.P.shape)
-                    delta, _rho, _bad = refiner(_crop(cache.frames, t, cache.bbox), up)
+                    delta, _rho, _bad = refiner(_crop(cache.frames, t, cache.bbox), up, u_centre=pos[t] - pts,
+                                                affine_init=True)
                     pos[t] += delta
         return pos
     cur = local.copy()
