@@ -365,7 +365,8 @@ def markdown(d: dict) -> str:
                  + (f" (model so far: {', '.join(step['effects_before'])})" if step["effects_before"] else " (base model)"))
         L.append("\n| candidate | score χ² | dof | log10 p | explains of ‖r‖² | signature left after projection | |\n|---|---|---|---|---|---|---|")
         for s in step["candidate_scores"]:
-            L.append(f"| {s['effect']} | {s['statistic']:.4g} | {s['dof']} | {s['log10_p']:.1f} | "
+            lp = "< −300" if s["log10_p"] <= -300 else f"{s['log10_p']:.1f}"
+            L.append(f"| {s['effect']} | {s['statistic']:.4g} | {s['dof']} | {lp} | "
                      f"{100 * s['fraction_explained']:.2f} % | {100 * s['signature_remaining_after_projection']:.1f} % | "
                      f"{s['note']} |")
         if step["refits"]:
