@@ -71,6 +71,7 @@ class FitResult:
     message: str
     elapsed_s: float
     notes: list = dataclasses.field(default_factory=list)
+    problem: FitProblem | None = dataclasses.field(default=None, repr=False)
 
     @property
     def n_params(self) -> int:
@@ -237,7 +238,7 @@ def _finish(problem, obj, x, r, J, message, nfev, elapsed) -> FitResult:
         force_rms_train_uN=problem.force_rms_uN(pred, problem.train),
         force_rms_heldout_uN=problem.force_rms_uN(pred, problem.heldout),
         chi2_heldout=chi2_h, n_heldout=n_h, jac=J, resid=r, prediction=pred, nfev=int(nfev),
-        message=message, elapsed_s=float(elapsed),
+        message=message, elapsed_s=float(elapsed), problem=problem,
     )
     fr.notes = identifiability_notes(fr)
     return fr
@@ -605,9 +606,7 @@ def fit_problem_base(problem: FitProblem, options: FitOptions | None = None, sta
 def fit_base(run: RunData, options: FitOptions | None = None, model=None) -> FitResult:
     """Fit the base model to a run folder (see module docstring).
 
-    Returns a :class:`FitResult`; ``fit.problem`` is attached for residual analysis.
+    Returns a :class:`FitResult`; ``fit.problem`` holds the problem (data, noise, split).
     """
     problem = build_problem(run, options, model=model)
-    fit = fit_problem_base(problem, options)
-    fit.problem = problem  # type: ignore[attr-defined]
-    return fit
+    return fit_problem_base(problem, options)

@@ -36,7 +36,7 @@ from scipy.optimize import lsq_linear
 from scipy.stats import chi2 as chi2_dist
 
 from .base import FitResult, _Objective, least_squares_fit
-from .library import FIT_EFFECTS, resolve_effect
+from .library import resolve_effect
 from .problem import FitProblem, FreeParam
 
 
@@ -259,5 +259,5 @@ def default_candidates(exclude=()) -> list[str]:
 
 __all__ = [
     "DiagnoseOptions", "CandidateScore", "RefitOutcome", "signature", "score_candidates", "refit_with",
-    "bic_delta", "default_candidates", "FIT_EFFECTS",
+    "bic_delta", "default_candidates",
 ]
