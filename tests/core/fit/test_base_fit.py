@@ -105,3 +105,23 @@ def test_run_folder_round_trip_and_missing_pillars(tmp_path):
                                                                                 if k != "pillars"})
     with pytest.raises(InputError, match="pillar"):
         fit_base(bad, OPT)
+
+
+def test_low_quality_tracks_are_down_weighted():
+    run, truth = make_run(None, seed=14, sd_um=0.1, **GEOM)
+    tr = run.tracks
+    bad = 5  # a lost particle: wanders off by up to 15 µm
+    tr.positions_px[:, bad, 1] += np.linspace(0, 15.0 / tr.pixel_size_um, tr.n_frames)
+    q = np.ones(tr.n_tracks)
+    q[bad] = 0.02
+    tr.quality = q
+    fit = fit_base(run, OPT)
+    w = fit.problem.measured.node_weight
+    assert w is not None and w[bad] == pytest.approx(0.02) and np.all(np.delete(w, bad) == 1.0)
+    # the fit equals the fit of the same data without the lost particle's drift (unweighted, E
+    # would be off by ~1 %: 8.53 against 8.44 kPa)
+    clean, _ = make_run(None, seed=14, sd_um=0.1, **GEOM)
+    ref = fit_base(clean, OPT)
+    assert fit.values["E_kPa"] == pytest.approx(ref.values["E_kPa"], rel=3e-3)
+    assert fit.values["peak_kPa"] == pytest.approx(ref.values["peak_kPa"], rel=3e-3)
+    del truth

@@ -569,7 +569,9 @@ def informed_start(problem: FitProblem, options: FitOptions | None = None) -> di
 def _unweighted(problem: FitProblem, pred: Prediction) -> np.ndarray:
     """Weighted output vector (not a residual): prediction/σ on training frames."""
     f = problem.train
-    parts = [(pred.disp_um[f] / problem.noise.sigma_disp_um).ravel()]
+    w = problem.measured.node_weight
+    d = pred.disp_um[f] / problem.noise.sigma_disp_um
+    parts = [(d if w is None else d * w[None, :, None]).ravel()]
     if problem.has_deflection and pred.deflection_um is not None:
         parts.append((problem.deflection_weight * pred.deflection_um[f] / problem.noise.sigma_defl_um).ravel())
     out = np.concatenate(parts)

@@ -45,6 +45,8 @@ class Measured:
     deflection_um : (T, 2) pillar deflections [left, right] µm, inward positive, or None.
     stiffness_uN_per_um : (k_left, k_right) µN/µm, or None when unknown.
     reference_frame : index of the rest frame.
+    node_weight : (N,) weights in [0, 1] of the nodes' displacement residuals (tracking
+        quality relative to its median; None = all 1).
     """
 
     time_s: np.ndarray
@@ -56,6 +58,7 @@ class Measured:
     deflection_um: np.ndarray | None = None
     stiffness_uN_per_um: tuple[float, float] | None = None
     reference_frame: int = 0
+    node_weight: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -136,10 +139,14 @@ class Measured:
         if defl is not None:
             ref = sub.reference_frame
             defl = defl - defl[ref]
+        q = np.clip(np.nan_to_num(np.asarray(sub.quality, float), nan=0.0), 0.0, None)
+        med = float(np.median(q)) if q.size else 0.0
+        weight = np.clip(q / med, 0.0, 1.0) if med > 0 and np.any(q < med) else None
         m = cls(
             time_s=tr.time_s.astype(float), disp_um=disp, rest_um=sub.positions_um[sub.reference_frame],
             row=sub.row.copy(), col=sub.col.copy(), axis_yx=np.asarray(sub.axis_yx, float),
             deflection_um=defl, stiffness_uN_per_um=stiff, reference_frame=int(sub.reference_frame),
+            node_weight=weight,
         )
         return m, idx
 
@@ -505,6 +512,8 @@ class FitProblem:
         f = self.train if frames is None else frames
         m = self.measured
         rd = (m.disp_um[f] - pred.disp_um[f]) / self.noise.sigma_disp_um
+        if m.node_weight is not None:
+            rd = rd * m.node_weight[None, :, None]
         parts = [rd.ravel()]
         if self.has_deflection:
             pd = pred.deflection_um
