@@ -103,6 +103,14 @@ def _reference_info_summary(info: dict) -> dict:
     return {k: info[k] for k in keep if k in info}
 
 
+def _edge_radii(disc_radius_px, params: PillarParams):
+    """Pillar-top edge radii (px) behind the tracking discs (the model attaches tissue there)."""
+    if disc_radius_px is None:
+        return None
+    f = 1.0 if params.radius_px is not None else float(params.edge_fraction)
+    return {side: float(r) / f for side, r in dict(disc_radius_px).items()}
+
+
 def run_track(
     video=None,
     session: Session | str | Path | None = None,
@@ -298,6 +306,7 @@ def run_track(
         flow={**fp.to_dict(), "bbox": list(map(int, res.bbox))},
         pillars=({"left": pillar_pts["left"].tolist(), "right": pillar_pts["right"].tolist()} if have_pillars else None),
         pillar_tracking=({"method": ptracks.method, "radius_px": ptracks.radius_px,
+                          "edge_radius_px": _edge_radii(ptracks.radius_px, s.pillars),
                           "params": s.pillars.to_dict(),
                           "peak_deflection_left_px": float(np.max(ptracks.deflection_px[:, 0])),
                           "peak_deflection_right_px": float(np.max(ptracks.deflection_px[:, 1]))}

@@ -37,13 +37,12 @@ def simulate_task(run, params, progress=None):
     from ...core.errors import InputError
     from ...core.model import Network, simulate
 
-    pillars = run.summary.get("pillars")
-    if not pillars:
+    if not run.summary.get("pillars"):
         raise InputError("The model needs the pillar positions: track with pillar points (Setup ▸ Pillars).")
     if progress:
         progress(0, 1, "building the network")
     tracks = run.tracks
-    net = Network.from_tracks(tracks, pillars)
+    net = Network.from_run(run)
     if progress:
         progress(0, 1, f"simulating {net.n_nodes} nodes, {net.n_elements} elements")
     sim = simulate(net, params, tracks.time_s)

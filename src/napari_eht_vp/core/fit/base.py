@@ -410,7 +410,8 @@ def build_problem(run: RunData, options: FitOptions | None = None, model=None) -
         # network connects neighbouring kept rows/columns (holes would mean missing elements)
         sub.row = np.searchsorted(np.unique(sub.row), sub.row)
         sub.col = np.searchsorted(np.unique(sub.col), sub.col)
-        network = Network.from_tracks(sub, pillars)
+        edge = (run.summary.get("pillar_tracking") or {}).get("edge_radius_px")
+        network = Network.from_tracks(sub, pillars, pillar_radius_px=edge)
         model = NetworkModel(network, m.time_s, m.reference_frame)
     return make_problem(m, model, opt.heldout, opt.force_weight)
 

@@ -83,7 +83,7 @@ class Network:
     rest_vector_um : (E, 2) rest vector of each element (y, x) µm, from node i to node j (for
         connectors: to the attachment point on the pillar rim). Element vectors at
         displacement U are ``rest_vector_um + U[j] − U[i]`` (rigid, translating pillar tops).
-    pillar_radius_um : radius of the rigid pillar tops (µm) used for the attachment points.
+    pillar_radius_um : radii (left, right) of the rigid pillar tops (µm) used for the attachment points.
     """
 
     positions_um: np.ndarray
@@ -101,7 +101,7 @@ class Network:
     rest_length_um: np.ndarray
     width_um: np.ndarray
     rest_vector_um: np.ndarray | None = None
-    pillar_radius_um: float = 0.0
+    pillar_radius_um: np.ndarray | float = 0.0
 
     def __post_init__(self):
         if self.rest_vector_um is None:
@@ -181,8 +181,8 @@ class Network:
         node_id : (N,) identifiers (default 0..N-1).
         row_width_um : tributary width (µm) of a row when the grid has a single row (default:
             the mean column spacing). Ignored for grids with two or more rows.
-        pillar_radius_um : radius of the rigid pillar tops (µm); connectors attach on the rim
-            (see the module docs). 0 = attach at the pillar centres.
+        pillar_radius_um : radius of the rigid pillar tops (µm), or (left, right); connectors
+            attach on the rims (see the module docs). 0 = attach at the pillar centres.
         """
         pos = np.asarray(positions_um, float)
         if pos.ndim != 2 or pos.shape[1] != 2 or pos.shape[0] < 2:
@@ -291,11 +291,13 @@ class Network:
         erow = np.concatenate(erow).astype(int)
         allp = np.vstack([pos, pl[None], pr[None]])
         d = allp[ej] - allp[ei]
-        R_p = float(pillar_radius_um or 0.0)
-        if R_p < 0 or 2 * R_p >= float(np.hypot(*(pr - pl))):
-            raise InputError("Network: pillar_radius_um must be >= 0 and less than half the pillar distance.")
-        if R_p > 0:
+        R_lr = np.broadcast_to(np.asarray(0.0 if pillar_radius_um is None else pillar_radius_um, float), (2,)).copy()
+        if np.any(R_lr < 0) or R_lr.sum() >= float(np.hypot(*(pr - pl))):
+            raise InputError("Network: pillar_radius_um must be >= 0 and the two radii less than the pillar distance.")
+        R_p = R_lr
+        if np.any(R_lr > 0):
             conn = kind == CONNECTOR
+            R_p = np.where(ej[conn] == n, R_lr[0], R_lr[1])
             centre = np.where((ej[conn] == n)[:, None], pl[None], pr[None])
             inward = np.where(ej[conn] == n, 1.0, -1.0)[:, None] * axis[None]
             off = np.clip((pos[ei[conn]] - centre) @ perp, -R_p, R_p)
@@ -303,8 +305,8 @@ class Network:
             d[conn] = attach - pos[ei[conn]]
             if np.any((d[conn] * inward).sum(axis=1) >= 0):  # the rim must lie beyond the end particle
                 raise InputError(
-                    "Network: some end particles lie on or inside a pillar top (radius "
-                    f"{R_p:.3g} µm); move them into the tissue or use a smaller pillar radius."
+                    "Network: some end particles lie on or inside a pillar top (radii "
+                    f"{R_lr[0]:.3g}, {R_lr[1]:.3g} µm); move them into the tissue or use a smaller pillar radius."
                 )
         L0 = np.hypot(d[:, 0], d[:, 1])
         if np.any(L0 <= 0):
@@ -324,7 +326,7 @@ class Network:
             positions_um=pos, row=row, col=col, node_id=node_id, axis_yx=axis,
             pillar_left_um=pl, pillar_right_um=pr, element_i=ei, element_j=ej, element_kind=kind,
             element_row=row_u[erow], element_rank=rank_of_row[erow], rest_length_um=L0, width_um=width,
-            rest_vector_um=d, pillar_radius_um=R_p,
+            rest_vector_um=d, pillar_radius_um=R_lr,
         )
 
     @classmethod
@@ -366,14 +368,14 @@ class Network:
 
     @classmethod
     def from_tracks(cls, tracks: Tracks, pillars_px: dict, row_width_um: float | None = None,
-                    pillar_radius_px: float | None = None) -> "Network":
+                    pillar_radius_px=None) -> "Network":
         """Network at the rest frame of measured tracks.
 
         ``pillars_px`` is ``summary["pillars"]``: ``{"left": [[y, x], ...], "right": [[y, x], ...]}``
         in px at rest (several points per pillar are averaged). Rest positions are the tracks'
-        ``reference_frame``; µm = px · ``tracks.pixel_size_um``. ``pillar_radius_px``
-        (``summary["pillar_tracking"]["radius_px"]``) makes the connectors attach on the rims
-        of the pillar tops (see the module docs).
+        ``reference_frame``; µm = px · ``tracks.pixel_size_um``. ``pillar_radius_px`` (px; a
+        number, (left, right) or {"left": r, "right": r}) makes the connectors attach on the
+        rims of the pillar tops (see the module docs).
         """
         if not isinstance(pillars_px, dict) or "left" not in pillars_px or "right" not in pillars_px:
             raise InputError(
@@ -390,8 +392,37 @@ class Network:
 
         pl, pr = centre(pillars_px["left"], "left"), centre(pillars_px["right"], "right")
         rest = tracks.positions_px[tracks.reference_frame] * px
+        radius = _radius_pair(pillar_radius_px) * px
+        if np.any(radius > 0):
+            # measured particles may sit close to a pillar: keep every rim behind the end particles
+            a = (pr - pl) / np.hypot(*(pr - pl))
+            reach = np.array([np.min((rest - pl) @ a), np.min((pr - rest) @ a)])
+            radius = np.clip(radius, 0.0, 0.9 * np.maximum(reach, 0.0))
         return cls.from_grid(
             rest, tracks.row, tracks.col, axis_yx=tracks.axis_yx, pillar_left_um=pl, pillar_right_um=pr,
             node_id=tracks.track_id, row_width_um=row_width_um,
-            pillar_radius_um=float(pillar_radius_px or 0.0) * px,
+            pillar_radius_um=radius,
         )
+
+    @classmethod
+    def from_run(cls, run) -> "Network":
+        """Network of a run folder (:class:`~napari_eht_vp.core.rundir.RunData`): the VP grid of its
+        tracks, the pillar points and — when ``eht-vp track`` measured them — the pillar-top
+        edge radii (``summary["pillar_tracking"]["edge_radius_px"]``) for the rim attachment."""
+        pillars = run.summary.get("pillars")
+        if not pillars or "left" not in pillars or "right" not in pillars:
+            raise InputError(
+                f"{run.path}: summary.json has no pillar positions ('pillars': {{left, right}}); "
+                "the model needs them to attach the tissue. Re-run 'eht-vp track' with pillar points."
+            )
+        radius = (run.summary.get("pillar_tracking") or {}).get("edge_radius_px")
+        return cls.from_tracks(run.tracks, pillars, pillar_radius_px=radius)
+
+
+def _radius_pair(r) -> np.ndarray:
+    """(left, right) radii from None, a number, a pair or a {"left", "right"} dict."""
+    if r is None:
+        return np.zeros(2)
+    if isinstance(r, dict):
+        return np.array([float(r.get("left") or 0.0), float(r.get("right") or 0.0)])
+    return np.broadcast_to(np.asarray(r, float), (2,)).copy()
