@@ -377,6 +377,9 @@ class FitOptions:
         much in total as the displacement block (a few hundred force samples against tens of
         thousands of displacement samples would otherwise let an imperfect model trade the
         force away for small displacement gains). Statistics (scores, BIC) use the same weights.
+    pillar_rim : attach the end connectors on the rims of the pillar tops when the run measured
+        their edge radii (``summary["pillar_tracking"]["edge_radius_px"]``); False = at the pillar
+        centres (all connectors of a pillar meet in one point).
     """
 
     max_rows: int | None = 5
@@ -386,6 +389,7 @@ class FitOptions:
     max_nfev: int = 40
     E_kPa_fixed: float = 10.0
     force_weight: float | str = 1.0
+    pillar_rim: bool = True
 
 
 def build_problem(run: RunData, options: FitOptions | None = None, model=None) -> FitProblem:
@@ -410,7 +414,7 @@ def build_problem(run: RunData, options: FitOptions | None = None, model=None) -
         # network connects neighbouring kept rows/columns (holes would mean missing elements)
         sub.row = np.searchsorted(np.unique(sub.row), sub.row)
         sub.col = np.searchsorted(np.unique(sub.col), sub.col)
-        edge = (run.summary.get("pillar_tracking") or {}).get("edge_radius_px")
+        edge = (run.summary.get("pillar_tracking") or {}).get("edge_radius_px") if opt.pillar_rim else None
         network = Network.from_tracks(sub, pillars, pillar_radius_px=edge)
         model = NetworkModel(network, m.time_s, m.reference_frame)
     return make_problem(m, model, opt.heldout, opt.force_weight)
