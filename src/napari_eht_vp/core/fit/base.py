@@ -378,8 +378,11 @@ class FitOptions:
         thousands of displacement samples would otherwise let an imperfect model trade the
         force away for small displacement gains). Statistics (scores, BIC) use the same weights.
     pillar_rim : attach the end connectors on the rims of the pillar tops when the run measured
-        their edge radii (``summary["pillar_tracking"]["edge_radius_px"]``); False = at the pillar
-        centres (all connectors of a pillar meet in one point).
+        their edge radii (``summary["pillar_tracking"]["edge_radius_px"]``); False (default) = at
+        the pillar centres (the connectors of a pillar meet in one point and hold the tissue ends
+        transversely). Measured on model-driven videos (5 × 16 VP grid, TV-L1): with rim
+        attachment a transverse activation gradient of 0.35 is not found (held-out gain 7.7 %) or
+        taken for drift; with centre attachment it is found on both seeds (held-out −23 %, −40 %).
     """
 
     max_rows: int | None = 5
@@ -389,7 +392,7 @@ class FitOptions:
     max_nfev: int = 40
     E_kPa_fixed: float = 10.0
     force_weight: float | str = 1.0
-    pillar_rim: bool = True
+    pillar_rim: bool = False
 
 
 def build_problem(run: RunData, options: FitOptions | None = None, model=None) -> FitProblem:

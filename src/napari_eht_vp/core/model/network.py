@@ -405,17 +405,18 @@ class Network:
         )
 
     @classmethod
-    def from_run(cls, run) -> "Network":
+    def from_run(cls, run, pillar_rim: bool = False) -> "Network":
         """Network of a run folder (:class:`~napari_eht_vp.core.rundir.RunData`): the VP grid of its
-        tracks, the pillar points and — when ``eht-vp track`` measured them — the pillar-top
-        edge radii (``summary["pillar_tracking"]["edge_radius_px"]``) for the rim attachment."""
+        tracks and the pillar points. ``pillar_rim``: attach the connectors on the pillar-top
+        rims measured by ``eht-vp track`` (``summary["pillar_tracking"]["edge_radius_px"]``)
+        instead of the pillar centres (the closed loop's default, ``FitOptions.pillar_rim``)."""
         pillars = run.summary.get("pillars")
         if not pillars or "left" not in pillars or "right" not in pillars:
             raise InputError(
                 f"{run.path}: summary.json has no pillar positions ('pillars': {{left, right}}); "
                 "the model needs them to attach the tissue. Re-run 'eht-vp track' with pillar points."
             )
-        radius = (run.summary.get("pillar_tracking") or {}).get("edge_radius_px")
+        radius = (run.summary.get("pillar_tracking") or {}).get("edge_radius_px") if pillar_rim else None
         return cls.from_tracks(run.tracks, pillars, pillar_radius_px=radius)
 
 
