@@ -48,8 +48,23 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def make_sample(effect: str = "regional_contractility", seed: int = 0, n_beats: int = 3, fps: float = 50.0):
-    """The demo's model-driven synthetic recording (:class:`SyntheticRecording`) and its pillar k."""
+def scaled_effect(effect: str, magnitude: float = 1.0) -> dict:
+    """``DEMO_EFFECTS[effect]`` with every parameter's distance from its null value × ``magnitude``."""
+    from ..core.model import EFFECTS
+
+    out = {}
+    for name, pars in DEMO_EFFECTS[effect].items():
+        spec = EFFECTS[name].parameters
+        out[name] = {k: spec[k].null + magnitude * (v - spec[k].null) for k, v in pars.items()}
+    return out
+
+
+def make_sample(effect: str = "regional_contractility", seed: int = 0, n_beats: int = 3, fps: float = 50.0,
+                magnitude: float = 1.0):
+    """The demo's model-driven synthetic recording (:class:`SyntheticRecording`) and its pillar k.
+
+    ``magnitude`` scales the hidden effect's distance from its null value (1 = the demo's).
+    """
     from ..core.model import ModelParams
     from ..core.model.source import NetworkSource
     from ..core.synthetic import SyntheticParams, generate
@@ -59,7 +74,7 @@ def make_sample(effect: str = "regional_contractility", seed: int = 0, n_beats: 
     k = 2.677  # µN/µm, the platform of the real recording in ../shared/data
     mp = ModelParams(E_kPa=15.0, thickness_um=80.0, pillar_k_uN_per_um=k,
                      twitch=HillTwitch(peak_kPa=1.5, rate_hz=1.0, onset_s=0.25),
-                     effects=json.loads(json.dumps(DEMO_EFFECTS[effect])))
+                     effects=scaled_effect(effect, magnitude))
     rec = generate(sp, NetworkSource(sp, mp, rows=7, cols=24))
     return rec, k
 

@@ -16,15 +16,15 @@ from napari_eht_vp.core.fit import run_loop
 pytestmark = pytest.mark.slow
 
 
-@pytest.mark.parametrize("seed", [1, 2])
+@pytest.mark.parametrize("magnitude, seed", [(1.0, 1), (1.0, 2), (1.6, 3)])
 @pytest.mark.parametrize("effect", ["regional_contractility", "activation_delay", "pillar_asymmetry", "rigid_drift"])
-def test_video_pipeline_loop_names_the_effect(effect, seed):
+def test_video_pipeline_loop_names_the_effect(effect, magnitude, seed):
     from napari_eht_vp.cli.demo import make_sample
     from napari_eht_vp.core.particles import GridParams
     from napari_eht_vp.core.pillars import PillarParams
     from napari_eht_vp.core.pipeline import run_track
 
-    rec, k = make_sample(effect, seed=seed, n_beats=2)
+    rec, k = make_sample(effect, seed=seed, n_beats=2, magnitude=magnitude)
     pts = rec.params.pillar_points()
     res = run_track(rec.video, roi=rec.params.roi_polygon(), grid=GridParams(rows=5, cols=16),
                     pillars=PillarParams(left=pts["left"], right=pts["right"], stiffness_uN_per_um=k))
