@@ -22,8 +22,7 @@ def test_split_parallel_perpendicular_of_known_vector():
     par, perp = tr.split(np.array([3.0, 4.0]))
     assert par == pytest.approx(5.0)
     assert perp == pytest.approx(0.0)
-    par, perp = tr.split(np.array([1.0, 0.0]))  # +y for a horizontal axis is +perp
-    tr2 = _tracks(axis=(0.0, 1.0))
+    tr2 = _tracks(axis=(0.0, 1.0))  # +y for a horizontal axis is +perp
     assert tr2.split(np.array([1.0, 0.0]))[1] == pytest.approx(1.0)
 
 

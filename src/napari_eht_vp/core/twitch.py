@@ -29,9 +29,10 @@ from .params import Params
 
 @runtime_checkable
 class TensionSource(Protocol):
-    """Anything that returns active tension (kPa) at times ``t_s`` (s)."""
+    """Anything that returns active tension (kPa) at times ``t_s`` (s), activation shifted by
+    ``delay_s`` (s; broadcastable against ``t_s``, e.g. per-element conduction delays)."""
 
-    def tension_kPa(self, t_s) -> np.ndarray: ...
+    def tension_kPa(self, t_s, delay_s=0.0) -> np.ndarray: ...
 
 
 def _hill_shape(s, a, n, b, m):

@@ -294,10 +294,9 @@ class Network:
         R_lr = np.broadcast_to(np.asarray(0.0 if pillar_radius_um is None else pillar_radius_um, float), (2,)).copy()
         if np.any(R_lr < 0) or R_lr.sum() >= float(np.hypot(*(pr - pl))):
             raise InputError("Network: pillar_radius_um must be >= 0 and the two radii less than the pillar distance.")
-        R_p = R_lr
         if np.any(R_lr > 0):
             conn = kind == CONNECTOR
-            R_p = np.where(ej[conn] == n, R_lr[0], R_lr[1])
+            R_p = np.where(ej[conn] == n, R_lr[0], R_lr[1])  # radius of each connector's pillar
             centre = np.where((ej[conn] == n)[:, None], pl[None], pr[None])
             inward = np.where(ej[conn] == n, 1.0, -1.0)[:, None] * axis[None]
             off = np.clip((pos[ei[conn]] - centre) @ perp, -R_p, R_p)
