@@ -422,8 +422,8 @@ def track_points(
     residual = np.full((T, N), np.nan)
     h, w = y1 - y0, x1 - x0
     offs = _disc_offsets(quality_radius_px) if quality else None
+    ref_img = _crop(frames, r, bbox)
     if quality:
-        ref_img = _crop(frames, r, bbox)
         patch_ref = local[:, None, :] + offs[None]  # (N, M, 2)
         ref_vals = _bilinear(ref_img, patch_ref)
         ref_std = ref_vals.std(axis=1)
@@ -441,17 +441,18 @@ def track_points(
             if mk.shape != (Y, X):
                 raise InputError(f"Refinement mask has shape {mk.shape}, expected the frame shape {(Y, X)}.")
             m_local = mk[y0:y1, x0:x1]
-        refiner = _AffineRefiner(_crop(frames, r, bbox), local[sel], refine_radius_px, m_local)
+        refiner = _AffineRefiner(ref_img, local[sel], refine_radius_px, m_local)
         if cache is not None:
             cache.frames = frames
             cache.mask = mask
             cache.refine_radius_px = float(refine_radius_px)
     n_refined = np.zeros(N, int)
 
-    def measure(t, flow_or_none, cur_local, delta=None):
+    def measure(t, flow_or_none, cur_local, delta=None, img=None):
         if not quality:
             return
-        img = _crop(frames, t, bbox)
+        if img is None:
+            img = _crop(frames, t, bbox)
         if flow_or_none is not None:
             flat = patch_ref.reshape(-1, 2)
             u = sample_flow(flow_or_none, flat, order=1).reshape(patch_ref.shape)
@@ -471,8 +472,8 @@ def track_points(
                 cache.store(t, flow)
             pos[t] = pts + sample_flow(flow, local, order=3)
             delta = None
+            img = _crop(frames, t, bbox) if t != r and (refiner is not None or quality) else None
             if t != r and refiner is not None:
-                img = _crop(frames, t, bbox)
                 up = sample_flow(flow, refiner.P.reshape(-1, 2), order=3).reshape(refiner.P.shape)
                 d_sel, _rho, bad = refiner(img, up, u_centre=pos[t][sel] - pts[sel], affine_init=True)
                 delta = np.zeros((N, 2))
@@ -480,7 +481,7 @@ def track_points(
                 pos[t] += delta
                 n_refined[sel] += ~bad
             if t != r:
-                measure(t, flow, None, delta)
+                measure(t, flow, None, delta, img)
     else:
         cur = local.copy()
         for t, flow in source:
@@ -495,15 +496,7 @@ def track_points(
                 measure(t, None, cur)
         cur = local.copy()
         for t in range(r, 0, -1):  # x_{t-1} + u_t(x_{t-1}) = x_t
-            flow = f2f_back[t]
-            prev = cur - sample_flow(flow, _clip_local(cur, h, w), order=3)
-            for _ in range(20):
-                nxt = cur - sample_flow(flow, _clip_local(prev, h, w), order=3)
-                done = np.max(np.abs(nxt - prev)) < 1e-4
-                prev = nxt
-                if done:
-                    break
-            cur = prev
+            cur = _step_back(f2f_back[t], cur, h, w)
             pos[t - 1] = cur + off
             measure(t - 1, None, cur)
     if np.isnan(pos).any():
@@ -525,6 +518,20 @@ def track_points(
 
 def _clip_local(p, h, w):
     return np.column_stack([np.clip(p[:, 0], 0, h - 1), np.clip(p[:, 1], 0, w - 1)])
+
+
+def _step_back(flow, cur, h, w):
+    """Frame-to-frame mode: solve x_{t-1} + u_t(x_{t-1}) = x_t for x_{t-1} (fixed point, local px)."""
+    from .flow import sample_flow
+
+    prev = cur - sample_flow(flow, _clip_local(cur, h, w), order=3)
+    for _ in range(20):
+        nxt = cur - sample_flow(flow, _clip_local(prev, h, w), order=3)
+        done = np.max(np.abs(nxt - prev)) < 1e-4
+        prev = nxt
+        if done:
+            break
+    return prev
 
 
 def track_particles(
@@ -636,14 +643,6 @@ def retrack(cache: FlowCache, points_yx) -> np.ndarray:
         pos[t] = cur + off
     cur = local.copy()
     for t in range(r, 0, -1):
-        flow = cache.flow(t)
-        prev = cur - sample_flow(flow, _clip_local(cur, h, w), order=3)
-        for _ in range(20):
-            nxt = cur - sample_flow(flow, _clip_local(prev, h, w), order=3)
-            done = np.max(np.abs(nxt - prev)) < 1e-4
-            prev = nxt
-            if done:
-                break
-        cur = prev
+        cur = _step_back(cache.flow(t), cur, h, w)
         pos[t - 1] = cur + off
     return pos
