@@ -50,6 +50,20 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+#: (argparse dest, SyntheticParams field) of the options that override the parameter file
+_OVERRIDES = (
+    ("frames", "n_frames"),
+    ("fps", "fps"),
+    ("pixel_size", "pixel_size_um"),
+    ("noise", "noise_sigma"),
+    ("photons", "photons_full_scale"),
+    ("psf_sigma", "psf_sigma_px"),
+    ("flicker", "flicker_sigma"),
+    ("seed", "seed"),
+    ("dtype", "dtype"),
+)
+
+
 def build(args):
     """(SyntheticParams, AnalyticContraction) from parsed CLI arguments."""
     from ..core.synthetic import AnalyticContraction, SyntheticParams, params_from_json
@@ -59,25 +73,7 @@ def build(args):
         params, src = params_from_json(args.params)
     else:
         params, src = SyntheticParams(), {}
-    overrides = {}
-    if args.frames is not None:
-        overrides["n_frames"] = args.frames
-    if args.fps is not None:
-        overrides["fps"] = args.fps
-    if args.pixel_size is not None:
-        overrides["pixel_size_um"] = args.pixel_size
-    if args.noise is not None:
-        overrides["noise_sigma"] = args.noise
-    if args.photons is not None:
-        overrides["photons_full_scale"] = args.photons
-    if args.psf_sigma is not None:
-        overrides["psf_sigma_px"] = args.psf_sigma
-    if args.flicker is not None:
-        overrides["flicker_sigma"] = args.flicker
-    if args.seed is not None:
-        overrides["seed"] = args.seed
-    if args.dtype is not None:
-        overrides["dtype"] = args.dtype
+    overrides = {field: getattr(args, arg) for arg, field in _OVERRIDES if getattr(args, arg) is not None}
     if args.shape is not None:
         # re-derive the geometry for the new size unless the file fixed it
         fixed = {}
