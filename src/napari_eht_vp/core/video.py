@@ -300,23 +300,21 @@ class Video:
         return np.asarray(self.data[int(i)], dtype=np.float32)
 
     # -- metadata --------------------------------------------------------------------
+    def _require(self, value: float | None, what: str, flag: str, widget_field: str) -> float:
+        if value is None:
+            raise MetadataError(
+                f"{self.path or 'the recording'}: the {what} is not stored in the file. "
+                f"Pass it explicitly: {flag} on the command line (or the {widget_field} field in the widget)."
+            )
+        return value
+
     def require_fps(self) -> float:
         """The frame rate (frames/s); raises MetadataError naming ``--fps`` if unknown."""
-        if self.fps is None:
-            raise MetadataError(
-                f"{self.path or 'the recording'}: the frame rate is not stored in the file. "
-                "Pass it explicitly: --fps FRAMES_PER_SECOND on the command line (or the fps field in the widget)."
-            )
-        return self.fps
+        return self._require(self.fps, "frame rate", "--fps FRAMES_PER_SECOND", "fps")
 
     def require_pixel_size(self) -> float:
         """The pixel size (µm/px); raises MetadataError naming ``--pixel-size`` if unknown."""
-        if self.pixel_size_um is None:
-            raise MetadataError(
-                f"{self.path or 'the recording'}: the pixel size is not stored in the file. "
-                "Pass it explicitly: --pixel-size UM_PER_PIXEL on the command line (or the pixel size field in the widget)."
-            )
-        return self.pixel_size_um
+        return self._require(self.pixel_size_um, "pixel size", "--pixel-size UM_PER_PIXEL", "pixel size")
 
     def with_metadata(self, fps: float | None = None, pixel_size_um: float | None = None) -> "Video":
         """A copy with ``fps`` (frames/s) and/or ``pixel_size_um`` (µm/px) overridden (None keeps)."""
