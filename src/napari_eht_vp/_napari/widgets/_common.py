@@ -24,7 +24,7 @@ from qtpy.QtWidgets import (
     QProgressBar, QPushButton, QSizePolicy, QSpinBox, QVBoxLayout, QWidget,
 )
 
-from .._layers import role_of
+from .._layers import role_of, run_from_layer
 
 
 class Cancelled(Exception):
@@ -553,6 +553,21 @@ class WorkflowWidget(QWidget):
         outer.setContentsMargins(0, 0, 0, 0)
         outer.addWidget(scroll)
         self.scroll = scroll
+
+    def picked_run(self, picker: LayerPicker, runner: TaskRunner, *values: Callable[[], Any]):
+        """``(run, *[v() for v in values])`` for the tracks layer chosen in ``picker``, or
+        None after the error (no layer, a layer without a run, a bad form value) is shown in
+        ``runner``."""
+        layer = picker.layer()
+        if layer is None:
+            runner._report_error(ValueError("No tracks: run Track first (or open a run folder)."))
+            return None
+        try:
+            run = run_from_layer(layer)
+            return (run, *(v() for v in values))
+        except Exception as exc:  # noqa: BLE001
+            runner._report_error(exc)
+            return None
 
     def add_runner(self) -> TaskRunner:
         r = TaskRunner()

@@ -28,7 +28,7 @@ from qtpy.QtWidgets import (
 
 from .. import _layers as L
 from ._common import LayerPicker, ParamsForm, WorkflowWidget, section_label
-from .plots import style_axes_dark
+from .plots import _qt_figure, style_axes_dark
 
 #: residual arrows are exaggerated so that the 99th percentile of their lengths is this long (px)
 RESIDUAL_ARROW_PX = 12.0
@@ -131,13 +131,8 @@ class FitWidget(WorkflowWidget):
         self.table.verticalHeader().setVisible(False)
         self.table.setWordWrap(False)
         self.table.setMinimumHeight(120)
-        from matplotlib.backends.backend_qtagg import FigureCanvasQTAgg
-        from matplotlib.figure import Figure
-
-        self.fig = Figure(figsize=(5, 2.0), dpi=90, layout="constrained")
-        self.canvas = FigureCanvasQTAgg(self.fig)
+        self.fig, self.canvas, (self.ax,) = _qt_figure(1, height_in=2.0)
         self.canvas.setMinimumHeight(200)
-        self.ax = self.fig.add_subplot(1, 1, 1)
         style_axes_dark(self.fig, [self.ax])
 
         body = QWidget()
@@ -163,16 +158,10 @@ class FitWidget(WorkflowWidget):
         self.vectors_layer = None
 
     def run(self):
-        layer = self.tracks_picker.layer()
-        if layer is None:
-            self.runner._report_error(ValueError("No tracks: run Track first (or open a run folder)."))
+        picked = self.picked_run(self.tracks_picker, self.runner, self.fit_form.value, self.diag_form.value)
+        if picked is None:
             return None
-        try:
-            run = L.run_from_layer(layer)
-            fopt, dopt = self.fit_form.value(), self.diag_form.value()
-        except Exception as exc:  # noqa: BLE001
-            self.runner._report_error(exc)
-            return None
+        run, fopt, dopt = picked
         self._run = run
         return self.runner.start(loop_task, self.show_result, run, fopt, dopt, label="Closed loop")
 

@@ -125,16 +125,10 @@ class ModelWidget(WorkflowWidget):
         return self.form.value()
 
     def simulate(self):
-        layer = self.tracks_picker.layer()
-        if layer is None:
-            self.runner._report_error(ValueError("No tracks: run Track first (or open a run folder)."))
+        picked = self.picked_run(self.tracks_picker, self.runner, self.params)
+        if picked is None:
             return None
-        try:
-            run = L.run_from_layer(layer)
-            params = self.params()
-        except Exception as exc:  # noqa: BLE001
-            self.runner._report_error(exc)
-            return None
+        run, params = picked
         self._run = run
         return self.runner.start(simulate_task, self.show_result, run, params, label="Simulating")
 
