@@ -155,13 +155,6 @@ def _otsu(values: np.ndarray) -> float:
     return float(threshold_otsu(v))
 
 
-def _normalise(img: np.ndarray) -> np.ndarray:
-    lo, hi = np.percentile(img, [1.0, 99.5])
-    if hi <= lo:
-        return np.zeros_like(img)
-    return np.clip((img - lo) / (hi - lo), 0.0, 1.0)
-
-
 def suggest_roi(
     frames,
     pillars: dict | None = None,
