@@ -77,7 +77,7 @@ def make_dis(params: DISParams):
     for name, setter in setters.items():
         v = getattr(params, name)
         if v is not None:
-            setter(type(getattr(params, name))(v) if not isinstance(v, bool) else bool(v))
+            setter(v)
     return dis
 
 
