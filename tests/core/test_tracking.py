@@ -128,6 +128,17 @@ def test_flow_cache_and_retrack_reproduce_tracks(rec8, tmp_path):
         retrack(FlowCache(), new)
 
 
+def test_retrack_frame_to_frame_reproduces_tracks(rec8):
+    # frame-to-frame mode, reference in the middle: forward advection and the backward
+    # fixed-point solve in retrack must give what track_points gave
+    grid, bbox, _mask = _setup(rec8)
+    fp = FlowParams(method="dis", mode="frame_to_frame", reference_frame=20)
+    with FlowCache(in_memory=True) as cache:
+        res = track_points(rec8.frames, grid.positions_px[:5], fp, bbox, cache=cache, quality=False)
+        again = retrack(cache, grid.positions_px[:5])
+    np.testing.assert_allclose(again, res.positions_px, atol=1e-9)
+
+
 def test_quality_flags_decorrelated_patch(rec8):
     frames = rec8.frames.astype(np.float32).copy()
     rng = np.random.default_rng(5)
