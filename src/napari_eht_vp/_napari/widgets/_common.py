@@ -584,14 +584,3 @@ class WorkflowWidget(QWidget):
     def closeEvent(self, event):  # noqa: N802 - Qt API
         self.stop_workers()
         super().closeEvent(event)
-
-    def hideEvent(self, event):  # noqa: N802 - Qt API
-        super().hideEvent(event)
-
-    def notify(self, text: str):
-        try:
-            from napari.utils.notifications import show_info
-
-            show_info(text)
-        except Exception:  # noqa: BLE001
-            pass
