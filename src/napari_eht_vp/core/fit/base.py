@@ -405,19 +405,14 @@ def build_problem(run: RunData, options: FitOptions | None = None, model=None) -
     m, idx = Measured.from_run(run, opt.max_rows, opt.max_cols)
     if model is None:
         from ..model import Network  # noqa: PLC0415
+        from ..model.network import _run_pillars  # noqa: PLC0415
 
-        pillars = run.summary.get("pillars")
-        if not pillars or "left" not in pillars or "right" not in pillars:
-            raise InputError(
-                f"{run.path}: summary.json has no pillar positions ('pillars': {{left, right}}); "
-                "the model needs them to attach the tissue. Re-run 'eht-vp track' with pillar points."
-            )
+        pillars, edge = _run_pillars(run, opt.pillar_rim)
         sub = run.tracks.subset(idx)
         # subsampled grids keep every k-th row/column: renumber them 0, 1, 2, … so that the
         # network connects neighbouring kept rows/columns (holes would mean missing elements)
         sub.row = np.searchsorted(np.unique(sub.row), sub.row)
         sub.col = np.searchsorted(np.unique(sub.col), sub.col)
-        edge = (run.summary.get("pillar_tracking") or {}).get("edge_radius_px") if opt.pillar_rim else None
         network = Network.from_tracks(sub, pillars, pillar_radius_px=edge)
         model = NetworkModel(network, m.time_s, m.reference_frame)
     return make_problem(m, model, opt.heldout, opt.force_weight)

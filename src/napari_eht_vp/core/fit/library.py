@@ -264,7 +264,7 @@ class ResolvedParam:
     @property
     def one_sided(self) -> bool:
         """True when the null value sits on a bound (the effect can only act one way)."""
-        return self.null <= self.lower or self.null >= self.upper
+        return self.direction != 0.0
 
     @property
     def direction(self) -> float:
