@@ -255,11 +255,14 @@ class _AffineRefiner:
     fit, so its smoothing across the tissue edge (where the static background meets the
     moving tissue) does not bias the result; only tissue (``mask``) pixels count. With
     ``affine_init=False`` the correction is applied on top of the full dense flow instead.
-    A correction larger than ``max_step_px`` or one from fewer than 12 usable pixels is
-    rejected (the flow value is kept).
+    A correction larger than ``max_step_px`` (default: a third of the patch radius) or one
+    from fewer than 12 usable pixels is rejected (the flow value is kept). The TV-L1 flow at a
+    tissue corner, where static background lies on two sides, can be off by more than 1 px at
+    a 4 px contraction; the refinement corrects it (measured: 0.52 → 0.11 px RMS at such a VP
+    of the demo sample, where a 1 px limit kept 0.46 px).
     """
 
-    def __init__(self, ref_img, local_pts, radius_px, mask=None, max_iter=10, max_step_px=1.0, tol_px=1e-3):
+    def __init__(self, ref_img, local_pts, radius_px, mask=None, max_iter=10, max_step_px=None, tol_px=1e-3):
         self.offs = _disc_offsets(radius_px)
         self.P = local_pts[:, None, :] + self.offs[None]  # (N, M, 2)
         coef = ndi.spline_filter(np.asarray(ref_img, np.float64), order=3)
@@ -273,7 +276,7 @@ class _AffineRefiner:
         self.W0 = inside.astype(float)
         self.usable = self.W0.sum(axis=1) >= 12
         self.max_iter = int(max_iter)
-        self.max_step = float(max_step_px)
+        self.max_step = float(radius_px) / 3.0 if max_step_px is None else float(max_step_px)
         self.tol = float(tol_px)
         std = np.sqrt(np.maximum((self.W0 * (self.Iref - (self.W0 * self.Iref).sum(1, keepdims=True)
                                               / np.maximum(self.W0.sum(1, keepdims=True), 1)) ** 2).sum(1)
@@ -357,7 +360,7 @@ def track_points(
     quality: bool = True,
     quality_radius_px: float = 5.0,
     refine: bool = True,
-    refine_radius_px: float = 12.0,
+    refine_radius_px: float = 20.0,
     mask=None,
 ) -> PointTracks:
     """Positions of points ``(N, 2)`` [y, x] px (at rest, in the reference frame) in every frame.
@@ -552,7 +555,7 @@ def track_particles(
     quality: bool = True,
     quality_radius_px: float = 5.0,
     refine: bool = True,
-    refine_radius_px: float = 12.0,
+    refine_radius_px: float = 20.0,
     mask=None,
 ) -> Tracks:
     """Track virtual particles through the video; return :class:`Tracks`.

@@ -4,12 +4,15 @@ the spring-network model.
 A ``rows × cols`` network is laid over the tissue strip between the two pillar tops of a
 :class:`~napari_eht_vp.core.synthetic.SyntheticParams` geometry (columns evenly spaced from
 ``margin_px`` beyond the left pillar edge to ``margin_px`` before the right one; rows at the
-centres of ``rows`` equal bands across ``tissue_width_px``), simulated **once** on the video time
+centres of ``rows`` equal bands across the tissue width *at each column* — the rows follow the
+flared tissue outline like a conforming VP grid — or, with ``conform=False``, across the narrowest
+width ``tissue_width_px`` everywhere), simulated **once** on the video time
 base (``params.time_s``) with the given :class:`ModelParams` and effects, and its node
 displacements are turned into a dense field:
 
 * inside the node grid: bicubic interpolating spline (``RectBivariateSpline``, exact at the
-  nodes) on the rest coordinates (axial ``s``, transverse ``n``), evaluated once per frame on a
+  nodes) on the rest coordinates (axial ``s``, transverse ``n`` — normalised by the local half
+  width ``n / h(s)`` when the rows conform), evaluated once per frame on a
   fine regular grid (≤ 0.5 px, containing the nodes) and looked up bilinearly;
 * beyond the first/last row: constant extrapolation across the tissue edge;
 * between the end columns and the pillar edge: a C¹ blend from the end-column motion to the
@@ -51,10 +54,16 @@ class NetworkSource:
     margin_px : gap (px) between a pillar-top edge and the nearest node column; default half a
         column spacing. The tissue in this gap blends into the pillar motion.
     backend : simulation backend (see :func:`simulate`).
+    conform : rows follow the tissue outline (band centres of the local width at each column, so
+        the flared tissue ends are part of the mechanical network); False = a rectangular grid
+        over the narrowest width, with the flares moving like the outermost rows (constant
+        extrapolation). Measured on the demo geometry (7 × 24 nodes, 5 × 15 conforming VP fit
+        network, ground-truth tracks): the rectangular truth leaves the fitted base + hidden
+        effect 0.20 µm RMS, 0.4–0.6 µm at the flared corner VPs.
     """
 
     def __init__(self, synthetic_params, model_params=None, rows: int = 5, cols: int = 20,
-                 margin_px: float | None = None, backend: str = "auto"):
+                 margin_px: float | None = None, backend: str = "auto", conform: bool = True):
         p = synthetic_params
         self.params = p
         self.model_params = model_params if isinstance(model_params, ModelParams) else ModelParams.from_dict(model_params)
@@ -77,18 +86,26 @@ class NetworkSource:
             raise InputError(f"NetworkSource: margin_px must be in [0, {free:.3g}) px.")
         self._s = np.linspace(-s_end, s_end, cols)  # axial node coordinates (px, from the centre)
         W = float(p.tissue_width_px)
-        self._n = (np.arange(rows) + 0.5) * W / rows - 0.5 * W  # transverse (px, along perp)
+        self.conform = bool(conform)
+        if self.conform:
+            # transverse coordinates normalised by the local half width h(s): ν ∈ (−1, 1)
+            self._n = (np.arange(rows) + 0.5) * 2.0 / rows - 1.0
+            col_half = np.asarray(p.half_width_px(self._s), float)
+        else:
+            self._n = (np.arange(rows) + 0.5) * W / rows - 0.5 * W  # transverse (px, along perp)
+            col_half = np.ones(cols)
         self._s_edge = free  # pillar edge (px from the centre)
         self._s_pillar = half
         a, q, c = np.asarray(p.axis_yx, float), np.asarray(p.perp_yx, float), np.asarray(p.centre_yx, float)
         R, C = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
         S = self._s[C.ravel()]
-        Nn = self._n[R.ravel()]
+        Nn = self._n[R.ravel()] * col_half[C.ravel()]
         self.node_rest_px = c[None] + S[:, None] * a[None] + Nn[:, None] * q[None]
         self.network = Network.from_grid(
             self.node_rest_px * px, R.ravel(), C.ravel(), axis_yx=a,
             pillar_left_um=np.asarray(p.pillar_left_yx, float) * px,
-            pillar_right_um=np.asarray(p.pillar_right_yx, float) * px, row_width_um=W * px / rows,
+            pillar_right_um=np.asarray(p.pillar_right_yx, float) * px,
+            row_width_um=(2.0 * float(col_half.mean()) if self.conform else W) * px / rows,
             pillar_radius_um=r * px,
         )
         self.time_s = np.asarray(p.time_s, float)
@@ -102,7 +119,8 @@ class NetworkSource:
         self._s_fine = np.linspace(self._s[0], self._s[-1], (cols - 1) * ms + 1)
         self._ds_fine = (self._s[-1] - self._s[0]) / ((cols - 1) * ms)
         if rows > 1:
-            mn = int(np.ceil((self._n[1] - self._n[0]) / 0.5))
+            px_per_unit = float(np.max(col_half))  # px per unit of the transverse coordinate
+            mn = int(np.ceil((self._n[1] - self._n[0]) * px_per_unit / 0.5))
             self._n_fine = np.linspace(self._n[0], self._n[-1], (rows - 1) * mn + 1)
             self._dn_fine = (self._n[-1] - self._n[0]) / ((rows - 1) * mn)
         else:
@@ -148,10 +166,13 @@ class NetworkSource:
 
     def _field_at_frame(self, k: int, s, n):
         g = self._fine_grid(k)
-        fs = (np.clip(s, self._s[0], self._s[-1]) - self._s[0]) / self._ds_fine
+        sc = np.clip(s, self._s[0], self._s[-1])
+        fs = (sc - self._s[0]) / self._ds_fine
         if self.rows == 1:
             fn = np.zeros_like(fs)
         else:
+            if self.conform:
+                n = np.asarray(n, float) / np.asarray(self.params.half_width_px(sc), float)
             fn = (np.clip(n, self._n[0], self._n[-1]) - self._n[0]) / self._dn_fine
         coords = np.stack([fn.ravel(), fs.ravel()])
         uy = map_coordinates(g[0], coords, order=1, mode="nearest").reshape(fs.shape)
@@ -217,7 +238,7 @@ class NetworkSource:
             "name": "NetworkSource",
             "model": self.model_params.to_dict(),
             "effects": self.model_params.effects,
-            "rows": self.rows, "cols": self.cols, "margin_px": self.margin_px,
+            "rows": self.rows, "cols": self.cols, "margin_px": self.margin_px, "conform": self.conform,
             "network": self.network.summary(),
             "integrator": {k: v for k, v in r.info.items()},
             "pillar_stiffness_uN_per_um": tr["stiffness_uN_per_um"],
