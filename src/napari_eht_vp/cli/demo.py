@@ -21,11 +21,12 @@ import json
 import sys
 from pathlib import Path
 
-#: effects the demo can hide in the sample, with a visible but realistic magnitude
+#: effects the demo can hide in the sample, with a magnitude well above the tracking floor (the
+#: base model's misfit ≥ 3.5× the 0.12–0.15 µm that tracking leaves; see docs/closed_loop.md)
 DEMO_EFFECTS = {
     "none": {},
-    "regional_contractility": {"regional_contractility": {"transverse_gradient": 0.35}},
-    "activation_delay": {"activation_delay": {"slowness_ms_per_mm": 25.0}},
+    "regional_contractility": {"regional_contractility": {"transverse_gradient": 0.7}},
+    "activation_delay": {"activation_delay": {"slowness_ms_per_mm": 30.0}},
     "pillar_asymmetry": {"pillar_asymmetry": {"stiffness_ratio_right_left": 1.8}},
     "rigid_drift": {"rigid_drift": {"drift_y_um_s": 1.5, "drift_x_um_s": 3.0}},
 }
@@ -60,10 +61,12 @@ def scaled_effect(effect: str, magnitude: float = 1.0) -> dict:
 
 
 def make_sample(effect: str = "regional_contractility", seed: int = 0, n_beats: int = 3, fps: float = 50.0,
-                magnitude: float = 1.0):
+                magnitude: float = 1.0, effects: dict | None = None):
     """The demo's model-driven synthetic recording (:class:`SyntheticRecording`) and its pillar k.
 
-    ``magnitude`` scales the hidden effect's distance from its null value (1 = the demo's).
+    ``magnitude`` scales the hidden effect's distance from its null value (1 = the demo's);
+    ``effects`` ({effect: {param: value}}, ``ModelParams.effects`` format) replaces
+    ``effect``/``magnitude`` when given.
     """
     from ..core.model import ModelParams
     from ..core.model.source import NetworkSource
@@ -74,7 +77,7 @@ def make_sample(effect: str = "regional_contractility", seed: int = 0, n_beats: 
     k = 2.677  # µN/µm, the platform of the real recording in ../shared/data
     mp = ModelParams(E_kPa=15.0, thickness_um=80.0, pillar_k_uN_per_um=k,
                      twitch=HillTwitch(peak_kPa=1.5, rate_hz=1.0, onset_s=0.25),
-                     effects=scaled_effect(effect, magnitude))
+                     effects=scaled_effect(effect, magnitude) if effects is None else dict(effects))
     rec = generate(sp, NetworkSource(sp, mp, rows=7, cols=24))
     return rec, k
 

@@ -13,8 +13,11 @@ import sys
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("run_dir", metavar="RUN_DIR", help="run folder written by 'eht-vp track' or 'eht-vp simulate'")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder for report.json, report.md and figures")
-    p.add_argument("--max-rows", type=int, default=5, help="subsample the VP grid to at most this many rows (default 5)")
-    p.add_argument("--max-cols", type=int, default=15, help="subsample the VP grid to at most this many columns (default 15)")
+    p.add_argument("--max-rows", type=int, default=8, help="subsample the VP grid to at most this many rows (default 8)")
+    p.add_argument("--max-cols", type=int, default=30, help="subsample the VP grid to at most this many columns (default 30)")
+    p.add_argument("--pillar-attachment", choices=("rim", "centre"), default="rim",
+                   help="attach the end connectors on the pillar-top rims measured by 'eht-vp track' (default) "
+                        "or at the pillar centres")
     p.add_argument("--heldout", default="auto",
                    help="'auto' (last beat, or last 25%% of frames with < 2 beats), 'none', or a fraction of frames")
     p.add_argument("--force-weight", default="1",
@@ -66,7 +69,8 @@ def _options(args):
             from ..core.errors import InputError
 
             raise InputError(f"--force-weight must be a positive number or 'balanced', got {args.force_weight!r}.")
-    return FitOptions(max_rows=args.max_rows, max_cols=args.max_cols, heldout=held, force_weight=fw)
+    return FitOptions(max_rows=args.max_rows, max_cols=args.max_cols, heldout=held, force_weight=fw,
+                      pillar_rim=args.pillar_attachment == "rim")
 
 
 def _say(args):

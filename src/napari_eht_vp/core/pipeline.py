@@ -129,6 +129,7 @@ def run_track(
     cache: FlowCache | None = None,
     truth: dict | None = None,
     command: str = "track",
+    measure_background: bool = True,
 ) -> TrackResult:
     """Track a recording and (if ``out_dir`` is given) write its run folder.
 
@@ -148,6 +149,9 @@ def run_track(
     progress : ``progress(done, total)``; raise from it to cancel.
     cache : a :class:`FlowCache` to keep the flows for :func:`core.tracking.retrack`.
     truth : ground-truth description stored in ``summary.json`` (synthetic runs).
+    measure_background : also track patches of static background (outside the ROI and the
+        pillars, :mod:`core.background`) and store their rigid motion in ``summary["background"]``
+        — an independent drift measurement the closed loop checks ``rigid_drift`` against.
 
     Returns
     -------
@@ -282,6 +286,19 @@ def run_track(
         for w in caught:
             warnings.warn(w.message, w.category, stacklevel=2)
 
+    # background (independent drift measurement)
+    background = None
+    if measure_background:
+        from .background import background_mask, measure_background_motion
+
+        edge = _edge_radii(ptracks.radius_px, s.pillars) if ptracks is not None else None
+        bmask = background_mask(
+            shape, roi_poly, np.vstack([pillar_pts["left"], pillar_pts["right"]]) if have_pillars else None,
+            max(edge.values()) if edge else None,
+        )
+        bg = measure_background_motion(frames, ref, bmask)
+        background = bg.to_dict(fps_, px) if bg is not None else {"n_points": 0, "note": "no background patch found"}
+
     # beats
     beat_results: dict[str, BeatResult] = {}
     disp = mean_displacement_um(tracks)
@@ -318,6 +335,7 @@ def run_track(
         beats={k: b.to_dict() for k, b in beat_results.items()},
         metrics={k: {"rate_hz": b.rate_hz, **b.mean, "n_beats": b.n_beats, "n_complete": b.n_complete}
                  for k, b in beat_results.items()},
+        background=background,
         session=s.to_dict(),
         truth=truth,
     )

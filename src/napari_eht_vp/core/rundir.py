@@ -113,7 +113,9 @@ def make_summary(command: str, **fields) -> dict:
     ({"left": [[y, x], ...], "right": [[y, x], ...]} px at rest),
     ``pillar_stiffness_uN_per_um`` (float, or [left, right]), ``flow`` (flow parameters),
     ``model`` (model parameters, for simulate), ``truth`` (ground truth, for synthetic runs),
-    ``metrics`` (beat metrics).
+    ``metrics`` (beat metrics), ``background`` (rigid motion of the static background:
+    ``shift_px`` per frame, ``velocity_um_s`` and ``velocity_sigma_um_s``; see
+    :mod:`core.background`).
     """
     from .. import __version__
 

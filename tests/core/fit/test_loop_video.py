@@ -1,10 +1,17 @@
 """End to end: model-driven synthetic video → TV-L1 tracking → closed loop.
 
 The recording is rendered by the synthetic generator with the network model as its
-displacement source (7 × 24 nodes, an undeclared effect), tracked exactly like
-``eht-vp track`` (5 × 16 VP grid, pillar tracking, force), and the loop must name the effect.
-The tracking error (spatially smooth flow errors, pillar tracking noise) is the realistic
-noise here. Each case takes ~40–60 s (render, flow over 100 frames, loop).
+displacement source (7 × 24 nodes whose rows follow the flared tissue outline, one undeclared
+effect), tracked exactly like ``eht-vp track`` (5 × 16 VP grid, pillar tracking, force,
+background drift), and the loop must name the effect and cut the error to ≤ 1/3.
+
+The tracking error is the realistic noise here: 0.12–0.15 µm RMS left by the base model on
+effect-free samples (0.023 px at rest, ~0.2 px at the tissue ends at peak), against peak VP
+displacements of ~16 µm. An effect is testable where the base model's misfit is well above that
+floor; the magnitudes below are two per effect above it. Weaker effects are still found (e.g.
+the transverse gradient 0.35 of earlier demos: found on both seeds, error 0.34 → 0.14 µm) but
+cannot reach 1/3 of a misfit that is itself only ~2.5× the tracking floor (docs/closed_loop.md
+lists the measurements). Each case takes ~30–40 s (render, flow over 100 frames, loop).
 """
 
 from __future__ import annotations
@@ -15,22 +22,48 @@ from napari_eht_vp.core.fit import run_loop
 
 pytestmark = pytest.mark.slow
 
+#: (effect, its parameters): two magnitudes per effect
+CASES = [
+    ("regional_contractility", {"transverse_gradient": 0.70}),
+    ("regional_contractility", {"transverse_gradient": 0.91}),
+    ("activation_delay", {"slowness_ms_per_mm": 30.0}),
+    ("activation_delay", {"slowness_ms_per_mm": 40.0}),
+    ("pillar_asymmetry", {"stiffness_ratio_right_left": 1.8}),
+    ("pillar_asymmetry", {"stiffness_ratio_right_left": 2.2}),
+    ("rigid_drift", {"drift_y_um_s": 0.75, "drift_x_um_s": 1.5}),
+    ("rigid_drift", {"drift_y_um_s": 1.5, "drift_x_um_s": 3.0}),
+]
 
-@pytest.mark.parametrize("magnitude, seed", [(1.0, 1), (1.0, 2), (1.6, 3)])
-@pytest.mark.parametrize("effect", ["regional_contractility", "activation_delay", "pillar_asymmetry", "rigid_drift"])
-def test_video_pipeline_loop_names_the_effect(effect, magnitude, seed):
+
+def _track_and_loop(effects: dict, seed: int):
     from napari_eht_vp.cli.demo import make_sample
     from napari_eht_vp.core.particles import GridParams
     from napari_eht_vp.core.pillars import PillarParams
     from napari_eht_vp.core.pipeline import run_track
 
-    rec, k = make_sample(effect, seed=seed, n_beats=2, magnitude=magnitude)
+    rec, k = make_sample(effects=effects, seed=seed, n_beats=2)
     pts = rec.params.pillar_points()
     res = run_track(rec.video, roi=rec.params.roi_polygon(), grid=GridParams(rows=5, cols=16),
                     pillars=PillarParams(left=pts["left"], right=pts["right"], stiffness_uN_per_um=k))
-    rep = run_loop(res.run)
+    return res, run_loop(res.run)
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+@pytest.mark.parametrize("effect, pars", CASES, ids=[f"{e}-{list(p.values())[-1]:g}" for e, p in CASES])
+def test_video_pipeline_loop_names_the_effect(effect, pars, seed):
+    _res, rep = _track_and_loop({effect: pars}, seed)
     assert rep.effects_added[:1] == [effect], rep.verdict
-    # tracking error (smooth flow errors) sets a floor well above the per-sample noise: the
-    # held-out gain is 20–90 % depending on the effect, never the 3× of the track-free tests
-    assert rep.heldout_rms_after_um < 0.85 * rep.heldout_rms_before_um
-    assert rep.rms_after_um < rep.rms_before_um
+    assert rep.rms_after_um <= rep.rms_before_um / 3, (rep.rms_before_um, rep.rms_after_um)
+    assert rep.heldout_rms_after_um <= rep.heldout_rms_before_um / 3, (rep.heldout_rms_before_um, rep.heldout_rms_after_um)
+    fitted = {k.split(".", 1)[1]: v for k, v in rep.final_fit.values.items() if k.startswith(effect + ".")}
+    for name, true in pars.items():  # the effect's size is recovered, not only its name
+        assert fitted[name] == pytest.approx(true, rel=0.35, abs=0.1), (name, fitted[name], true)
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_video_pipeline_null_adds_nothing(seed):
+    res, rep = _track_and_loop({}, seed)
+    assert rep.effects_added == [], rep.verdict
+    assert rep.verdict.startswith("no missing effect found")
+    bg = res.run.summary["background"]
+    assert bg["n_points"] >= 3 and max(abs(v) for v in bg["velocity_um_s"]) < 0.05

@@ -367,7 +367,8 @@ class NetworkModel:
 class FitOptions:
     """Options of the base fit (and the loop's refits).
 
-    max_rows / max_cols : subsample the VP grid to at most this many rows / columns.
+    max_rows / max_cols : subsample the VP grid to at most this many rows / columns (every k-th,
+        so the kept ones stay evenly spaced).
     heldout : "auto" | "none" | fraction (see :func:`~.problem.split_frames`).
     fit_hill : also fit the Hill exponents of rise and decay.
     max_nfev : trust-region iterations per fit.
@@ -378,21 +379,21 @@ class FitOptions:
         thousands of displacement samples would otherwise let an imperfect model trade the
         force away for small displacement gains). Statistics (scores, BIC) use the same weights.
     pillar_rim : attach the end connectors on the rims of the pillar tops when the run measured
-        their edge radii (``summary["pillar_tracking"]["edge_radius_px"]``); False (default) = at
-        the pillar centres (the connectors of a pillar meet in one point and hold the tissue ends
-        transversely). Measured on model-driven videos (5 × 16 VP grid, TV-L1): with rim
-        attachment a transverse activation gradient of 0.35 is not found (held-out gain 7.7 %) or
-        taken for drift; with centre attachment it is found on both seeds (held-out −23 %, −40 %).
+        their edge radii (``summary["pillar_tracking"]["edge_radius_px"]``; default); False = at
+        the pillar centres (the connectors of a pillar meet in one point). Measured on
+        model-driven videos whose generator attaches on the rims (5 × 16 VPs, TV-L1, ground
+        truth tracks, no effect): base-fit residual 0.070 µm with rim attachment; centre
+        attachment cannot reproduce the ends (0.4–0.6 µm at the end columns).
     """
 
-    max_rows: int | None = 5
-    max_cols: int | None = 15
+    max_rows: int | None = 8
+    max_cols: int | None = 30
     heldout: str | float = "auto"
     fit_hill: bool = True
     max_nfev: int = 40
     E_kPa_fixed: float = 10.0
     force_weight: float | str = 1.0
-    pillar_rim: bool = False
+    pillar_rim: bool = True
 
 
 def build_problem(run: RunData, options: FitOptions | None = None, model=None) -> FitProblem:
@@ -415,7 +416,21 @@ def build_problem(run: RunData, options: FitOptions | None = None, model=None) -
         sub.col = np.searchsorted(np.unique(sub.col), sub.col)
         network = Network.from_tracks(sub, pillars, pillar_radius_px=edge)
         model = NetworkModel(network, m.time_s, m.reference_frame)
-    return make_problem(m, model, opt.heldout, opt.force_weight)
+    problem = make_problem(m, model, opt.heldout, opt.force_weight)
+    problem.evidence.update(run_evidence(run))
+    return problem
+
+
+def run_evidence(run: RunData) -> dict:
+    """Independent measurements in a run folder that effects are checked against
+    (:attr:`FitProblem.evidence`): the static background's drift velocity, when measured."""
+    bg = (run.summary or {}).get("background") or {}
+    out = {}
+    if bg.get("velocity_um_s") is not None and int(bg.get("n_points") or 0) > 0:
+        out["background_velocity_um_s"] = [float(v) for v in bg["velocity_um_s"]]
+        out["background_velocity_sigma_um_s"] = [float(v) for v in bg.get("velocity_sigma_um_s") or (0.0, 0.0)]
+        out["background_n_points"] = int(bg["n_points"])
+    return out
 
 
 def make_problem(m: Measured, model, heldout: str | float = "auto", force_weight: float | str = 1.0) -> FitProblem:

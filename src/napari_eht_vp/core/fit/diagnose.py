@@ -23,7 +23,9 @@ are refitted, at most ``n_refit`` of them.
 Acceptance of a refit (base + accepted effects + candidate, all free): ΔBIC below
 −``bic_threshold`` (BIC with the effective sample size n/κ and unknown noise scale), the
 held-out RMS reduced by at least ``min_heldout_gain`` (relative), and at least one effect
-parameter away from its null value by ``min_z`` standard errors.
+parameter away from its null value by ``min_z`` standard errors; and no independent
+measurement of the run contradicts it (``FitEffect.check`` with ``FitProblem.evidence``: a
+``rigid_drift`` that the static background does not show is rejected).
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ from scipy.optimize import lsq_linear
 from scipy.stats import chi2 as chi2_dist
 
 from .base import FitResult, _Objective, least_squares_fit
-from .library import resolve_effect
+from .library import FIT_EFFECTS, resolve_effect
 from .problem import FitProblem, FreeParam
 
 
@@ -245,6 +247,11 @@ def refit_with(problem: FitProblem, fit: FitResult, score: CandidateScore,
     if not any(v >= opt.min_z for v in z.values()):
         reasons.append(f"effect parameters within {opt.min_z:g} σ of their null value (z = "
                        + ", ".join(f"{v:.2f}" for v in z.values()) + ")")
+    spec = FIT_EFFECTS.get(score.effect)
+    if spec is not None and spec.check is not None and problem.evidence:
+        contra = spec.check(new.values, new.sigma, problem.evidence)
+        if contra:
+            reasons.append(contra)
     accepted = not reasons
     reason = (f"accepted: ΔBIC = {dbic:.1f}, {where} RMS −{100 * gain:.1f} %" if accepted else "; ".join(reasons))
     return RefitOutcome(score.effect, new, dbic, hgain, tgain, z, accepted, reason)

@@ -63,13 +63,17 @@ class FitEffect:
     """A model extension as the loop sees it.
 
     ``meaning`` is one sentence for the report; ``interpret(values) -> str`` turns fitted
-    values into words (units included).
+    values into words (units included). ``check(values, sigma, evidence) -> str | None``
+    confronts a fitted effect with independent measurements of the run (``evidence``, e.g. the
+    background drift, see :attr:`~.problem.FitProblem.evidence`) and returns why they
+    contradict it, or None; a contradicted effect is not added.
     """
 
     name: str
     meaning: str
     params: tuple[FitParam, ...]
     interpret: Callable[[dict], str] | None = None
+    check: Callable[[dict, dict, dict], str | None] | None = None
 
     @property
     def param_names(self) -> list[str]:
@@ -138,6 +142,33 @@ def _asym(v):
 def _drift(v):
     vy, vx = v.get("drift_y_um_s", 0.0), v.get("drift_x_um_s", 0.0)
     return f"rigid drift of the field of view (dy/dt, dx/dt) = ({vy:+.3g}, {vx:+.3g}) µm/s (not mechanical: stage or camera motion)"
+
+
+def _drift_check(values: dict, sigma: dict, evidence: dict) -> str | None:
+    """A fitted drift must show in the static background when that was measured.
+
+    Contradiction: |v_fit − v_bg| > 3·√(σ_bg² + σ_fit²) + 0.25·|v_fit| + 0.02 µm/s in either
+    component (the relative term absorbs the background tracker's bias, ~5 % measured on the
+    synthetic drift samples).
+    """
+    vb = evidence.get("background_velocity_um_s")
+    if vb is None:
+        return None
+    sb = evidence.get("background_velocity_sigma_um_s") or [0.0, 0.0]
+    keys = ("drift_y_um_s", "drift_x_um_s")
+    vf = [float(values.get(f"rigid_drift.{k}", 0.0)) for k in keys]
+    sf = [float(sigma.get(f"rigid_drift.{k}", 0.0) or 0.0) for k in keys]
+    bad = []
+    for i in range(2):
+        tol = 3.0 * math.hypot(float(sb[i]), sf[i] if math.isfinite(sf[i]) else 0.0) + 0.25 * abs(vf[i]) + 0.02
+        if abs(vf[i] - float(vb[i])) > tol:
+            bad.append(i)
+    if not bad:
+        return None
+    n = evidence.get("background_n_points", "?")
+    return (f"the static background contradicts it: background drift ({vb[0]:+.3g}, {vb[1]:+.3g}) ± "
+            f"({sb[0]:.2g}, {sb[1]:.2g}) µm/s measured on {n} background patches, fitted "
+            f"({vf[0]:+.3g}, {vf[1]:+.3g}) µm/s; the residual it absorbs is not a drift of the field of view")
 
 
 def _aniso(v):
@@ -227,6 +258,7 @@ for _e in (
             FitParam("drift_x_um_s", "lin", _drift_step, -1e3, 1e3),
         ),
         _drift,
+        _drift_check,
     ),
     FitEffect(
         "anisotropy",

@@ -152,10 +152,22 @@ class Measured:
 
 
 def _even_subset(values: np.ndarray, n: int | None) -> np.ndarray:
+    """At most ``n`` of the sorted grid indices ``values``, first and last kept.
+
+    Every k-th with the smallest stride k that divides the span, so the kept rows/columns stay
+    evenly spaced (an uneven pick such as 15 of 16 columns leaves one double-length element that
+    the model cannot match); when no such stride fits, the nearest indices of an even spacing.
+    """
     if n is None or values.size <= n:
         return values
     n = max(int(n), 2)
-    pick = np.unique(np.round(np.linspace(0, values.size - 1, n)).astype(int))
+    span = values.size - 1
+    for k in range(2, span + 1):
+        if span % k == 0 and span // k + 1 <= n:
+            if span // k + 1 >= 0.75 * n:
+                return values[::k]
+            break
+    pick = np.unique(np.round(np.linspace(0, span, n)).astype(int))
     return values[pick]
 
 
@@ -473,6 +485,9 @@ class FitProblem:
     stiffness, or the thickness); they are merged under the free values for every call.
     ``deflection_weight`` multiplies the weight of the pillar-deflection (force) block
     (1 = pure noise weighting; see :class:`~.base.FitOptions` ``force_weight``).
+    ``evidence`` holds independent measurements of the run that effects are checked against
+    (not fitted): ``background_velocity_um_s`` / ``background_velocity_sigma_um_s`` ((vy, vx)
+    µm/s of the static background, ``summary["background"]``) and ``background_n_points``.
     """
 
     measured: Measured
@@ -486,6 +501,7 @@ class FitProblem:
     n_calls: int = 0
     use_deflection: bool = True
     deflection_weight: float = 1.0
+    evidence: dict = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
         self._cache_key = None
