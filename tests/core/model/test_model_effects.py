@@ -32,7 +32,7 @@ def peak(r):
 
 def test_registry_names_and_validation():
     assert set(EFFECTS) == {"regional_contractility", "activation_delay", "strain_stiffening", "element_viscosity",
-                            "pillar_asymmetry", "rigid_drift", "anisotropy"}
+                            "pillar_asymmetry", "rigid_drift", "anisotropy", "end_stiffness"}
     for spec in EFFECTS.values():
         assert spec.description
         for p in spec.parameters.values():
@@ -65,6 +65,7 @@ STEPS = {
     ("rigid_drift", "drift_y_um_s"): 0.1,
     ("rigid_drift", "drift_x_um_s"): 0.1,
     ("anisotropy", "transverse_ratio"): 1e-3,
+    ("end_stiffness", "connector_ratio"): 1e-3,
 }
 
 
@@ -333,3 +334,20 @@ def test_smooth_in_base_parameters(small, base, name, h):
     dp, dm = out(h) - f0, f0 - out(-h)
     assert np.abs(dp).max() > 1e-5
     assert np.abs(dp - dm).max() < 0.02 * np.abs(dp).max()
+
+
+def test_stiffer_ends_stretch_less_and_pull_the_pillars_more(small, base):
+    """connector_ratio > 1: the anchors stretch less, so at the same active tension the end
+    particles stay closer to the pillars and the pillars deflect more (higher force)."""
+    r = run(small, end_stiffness={"connector_ratio": 4.0})
+    k0, k1 = peak(base), peak(r)
+    left = small.col == 0
+
+    def gap(res, k):  # axial stretch of the left anchors: end particles' motion − pillar's
+        par, _ = res.split(res.displacement_um[k])
+        return par[left].mean() - res.deflection_left_um[k]
+
+    assert gap(r, k1) < 0.5 * gap(base, k0)
+    assert r.force_uN[k1] > base.force_uN[k0] * 1.01
+    soft = run(small, end_stiffness={"connector_ratio": 0.25})
+    assert soft.force_uN[peak(soft)] < base.force_uN[k0]

@@ -130,6 +130,12 @@ def signature(problem: FitProblem, fit: FitResult, effect: str) -> tuple[np.ndar
     J = np.empty((r0.size, len(params)))
     for j, p in enumerate(params):
         h = p.step
+        lo, hi = p.theta_bounds
+        room = [hi - x0[j]] if p.direction >= 0 else []
+        room += [x0[j] - lo] if p.direction <= 0 else []
+        room = [r for r in room if np.isfinite(r) and r > 0]
+        if room:  # a step scaled by the data may not leave the parameter's allowed range
+            h = min(h, 0.5 * min(room))
         if p.direction != 0:
             xp = x0.copy()
             xp[j] += p.direction * h

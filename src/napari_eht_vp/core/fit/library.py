@@ -171,6 +171,11 @@ def _drift_check(values: dict, sigma: dict, evidence: dict) -> str | None:
             f"({vf[0]:+.3g}, {vf[1]:+.3g}) µm/s; the residual it absorbs is not a drift of the field of view")
 
 
+def _ends(v):
+    r = v.get("connector_ratio", 1.0)
+    return f"tissue between the outermost particles and the pillars {r:.3g}× as stiff as the tracked tissue"
+
+
 def _aniso(v):
     r = v.get("transverse_ratio", 1.0)
     return f"transverse/diagonal elements {r:.3g}× as stiff as axial ones (anisotropy ratio {r:.3g})"
@@ -266,6 +271,14 @@ for _e in (
         "stiffer or softer than those along the axis.",
         (FitParam("transverse_ratio", "log", 0.1, 0.02, 50.0),),
         _aniso,
+    ),
+    FitEffect(
+        "end_stiffness",
+        "The tissue anchoring the strip to the pillars (between the outermost particles and the "
+        "pillar tops) is stiffer or softer than the tracked tissue, e.g. denser matrix wrapped "
+        "around the pillars.",
+        (FitParam("connector_ratio", "log", 0.1, 0.02, 50.0),),
+        _ends,
     ),
 ):
     register_effect(_e)

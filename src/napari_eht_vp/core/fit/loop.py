@@ -1,7 +1,9 @@
 """The closed loop: fit the base model → diagnose the residual → add the best effect → refit → repeat.
 
 The loop is never told which effect is in the data: every effect of the fitting library
-(:mod:`.library`) that the model simulates is a candidate at every step. It stops when no
+(:mod:`.library`) that the model simulates is a candidate at every step. A candidate whose
+linearised estimate an independent measurement of the run contradicts (``FitEffect.check``,
+e.g. a drift the static background does not show) is not refitted, so the next one is. It stops when no
 candidate passes the acceptance rule (:mod:`.diagnose`), when ``max_effects`` effects have
 been added, or when no candidate is left; with nothing added the verdict is
 "no missing effect found".
@@ -125,8 +127,16 @@ def run_loop(run: RunData | None = None, fit_options: FitOptions | None = None,
         for s in scores:
             if not s.distinguishable and s.log10_p < math.log10(dopt.alpha):
                 not_dist[s.effect] = s.note
+        contradicted = {}
+        for s in scores:  # independent measurements rule a candidate out before any refit
+            spec = FIT_EFFECTS.get(s.effect)
+            if spec is not None and spec.check is not None and problem.evidence:
+                why = spec.check(s.linear_values, {}, problem.evidence)
+                if why:
+                    contradicted[s.effect] = why
+                    s.note = (s.note + "; " if s.note else "") + why
         top = [s for s in scores if s.distinguishable and s.log10_p < math.log10(dopt.alpha)
-               and s.explained >= dopt.min_explained][: dopt.n_refit]
+               and s.explained >= dopt.min_explained and s.effect not in contradicted][: dopt.n_refit]
         refits = []
         for s in top:
             say(f"refitting with {s.effect}")

@@ -149,6 +149,11 @@ def _anisotropy(s: Setup, v: dict):
     s.E_scale = np.where(transverse, s.E_scale * float(v["transverse_ratio"]), s.E_scale)
 
 
+def _end_stiffness(s: Setup, v: dict):
+    conn = s.network.element_kind == CONNECTOR
+    s.E_scale = np.where(conn, s.E_scale * float(v["connector_ratio"]), s.E_scale)
+
+
 def _check_row_scale(value):
     a = np.asarray(value, float)
     if a.ndim != 1 or a.size == 0 or not np.all(np.isfinite(a)) or np.any(a < 0):
@@ -252,6 +257,14 @@ EFFECTS: dict[str, EffectSpec] = {
         "is ratio × E, the axial elements keep E.",
         {"transverse_ratio": ParamSpec(1.0, 0.01, 10.0, "1", "E_transverse / E_axial.")},
         apply=_anisotropy,
+    ),
+    "end_stiffness": EffectSpec(
+        "end_stiffness",
+        "The tissue between the outermost virtual particles and the pillars (the anchors, often "
+        "denser or wrapped around the pillar) is ratio × as stiff as the tracked tissue: the "
+        "Young's modulus of the connector elements is ratio × E.",
+        {"connector_ratio": ParamSpec(1.0, 0.01, 100.0, "1", "E_connector / E_tissue.")},
+        apply=_end_stiffness,
     ),
 }
 
