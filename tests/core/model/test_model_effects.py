@@ -32,7 +32,7 @@ def peak(r):
 
 def test_registry_names_and_validation():
     assert set(EFFECTS) == {"regional_contractility", "activation_delay", "strain_stiffening", "element_viscosity",
-                            "pillar_asymmetry", "rigid_drift", "anisotropy", "end_stiffness"}
+                            "pillar_asymmetry", "rigid_drift", "anisotropy", "end_stiffness", "active_ends"}
     for spec in EFFECTS.values():
         assert spec.description
         for p in spec.parameters.values():
@@ -66,6 +66,7 @@ STEPS = {
     ("rigid_drift", "drift_x_um_s"): 0.1,
     ("anisotropy", "transverse_ratio"): 1e-3,
     ("end_stiffness", "connector_ratio"): 1e-3,
+    ("active_ends", "connector_activation"): 1e-3,
 }
 
 
@@ -351,3 +352,19 @@ def test_stiffer_ends_stretch_less_and_pull_the_pillars_more(small, base):
     assert r.force_uN[k1] > base.force_uN[k0] * 1.01
     soft = run(small, end_stiffness={"connector_ratio": 0.25})
     assert soft.force_uN[peak(soft)] < base.force_uN[k0]
+
+
+def test_active_ends_shorten_the_anchors_and_raise_the_force(small, base):
+    """connector_activation > 0: the anchors contract as well, so the end particles move less
+    relative to the pillars (the gap shortens instead of stretching) and the force rises."""
+    r = run(small, active_ends={"connector_activation": 1.0})
+    k0, k1 = peak(base), peak(r)
+    left = small.col == 0
+
+    def gap(res, k):
+        par, _ = res.split(res.displacement_um[k])
+        return par[left].mean() - res.deflection_left_um[k]
+
+    assert gap(base, k0) > 0  # passive anchors are stretched by the tension
+    assert gap(r, k1) < gap(base, k0) - 0.05
+    assert r.force_uN[k1] > base.force_uN[k0] * 1.01

@@ -176,6 +176,11 @@ def _ends(v):
     return f"tissue between the outermost particles and the pillars {r:.3g}× as stiff as the tracked tissue"
 
 
+def _active_ends(v):
+    a = v.get("connector_activation", 0.0)
+    return f"the tissue between the outermost particles and the pillars contracts with {a:.3g}× the tissue's active tension"
+
+
 def _aniso(v):
     r = v.get("transverse_ratio", 1.0)
     return f"transverse/diagonal elements {r:.3g}× as stiff as axial ones (anisotropy ratio {r:.3g})"
@@ -279,6 +284,13 @@ for _e in (
         "around the pillars.",
         (FitParam("connector_ratio", "log", 0.1, 0.02, 50.0),),
         _ends,
+    ),
+    FitEffect(
+        "active_ends",
+        "The tissue between the outermost particles and the pillars is contractile muscle too "
+        "(the VP grid covers only part of the tissue), not a passive anchor.",
+        (FitParam("connector_activation", "lin", 0.1, 0.0, 3.0),),
+        _active_ends,
     ),
 ):
     register_effect(_e)

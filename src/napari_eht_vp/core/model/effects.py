@@ -154,6 +154,11 @@ def _end_stiffness(s: Setup, v: dict):
     s.E_scale = np.where(conn, s.E_scale * float(v["connector_ratio"]), s.E_scale)
 
 
+def _active_ends(s: Setup, v: dict):
+    conn = s.network.element_kind == CONNECTOR
+    s.act_scale = np.where(conn, float(v["connector_activation"]), s.act_scale)
+
+
 def _check_row_scale(value):
     a = np.asarray(value, float)
     if a.ndim != 1 or a.size == 0 or not np.all(np.isfinite(a)) or np.any(a < 0):
@@ -266,6 +271,15 @@ EFFECTS: dict[str, EffectSpec] = {
         {"connector_ratio": ParamSpec(1.0, 0.01, 100.0, "1", "E_connector / E_tissue.")},
         apply=_end_stiffness,
     ),
+    "active_ends": EffectSpec(
+        "active_ends",
+        "The tissue between the outermost virtual particles and the pillars contracts too: the "
+        "connector elements carry an active tension of a × the tissue's twitch per cross-section "
+        "(0 = passive anchors, the base model; 1 = as active as the tracked tissue). Matters "
+        "when the VP grid covers only the middle of a tissue that is muscle up to the pillars.",
+        {"connector_activation": ParamSpec(0.0, 0.0, 3.0, "1", "a: active tension of the connectors relative to the tissue.")},
+        apply=_active_ends,
+    ),
 }
 
 _EXTRA_CHECKS = {
@@ -331,6 +345,7 @@ def make_setup(network, params) -> Setup:
         rs = np.asarray(params.activation_scale_rows, float)
         ok = network.element_rank < rs.size
         act[ok] = rs[network.element_rank[ok]]
+    act[network.element_kind == CONNECTOR] = 0.0  # connectors are passive unless ``active_ends``
     eta_el = np.where(network.element_kind == HORIZONTAL, params.dashpot_eta_kPa_s, 0.0)
     s = Setup(
         network=network, xi=xi, eta=eta, mid_um=mid, axial_um=a_mid, axial_min=amin, axial_max=amax, E_scale=np.ones(E), act_scale=act,

@@ -26,7 +26,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .effects import Setup
-from .network import HORIZONTAL, Network
+from .network import CONNECTOR, HORIZONTAL, Network
 
 
 def stiffening(eps: np.ndarray, beta: float) -> tuple[np.ndarray, np.ndarray]:
@@ -71,7 +71,8 @@ class Mechanics:
         self.beta = float(setup.beta)
         self.c = setup.eta_kPa_s * 1e-3 * A / self.L0  # µN·s/µm
         self.has_dashpots = bool(np.any(self.c > 0))
-        active = self.kind == HORIZONTAL
+        # horizontal Hill elements; connectors too (zero activation unless the active_ends effect)
+        active = (self.kind == HORIZONTAL) | (self.kind == CONNECTOR)
         self.active_idx = np.flatnonzero(active)
         self.active_area = (A * setup.act_scale)[self.active_idx]  # µm² (×kPa·1e-3 → µN)
         self.delay_s = setup.delay_s[self.active_idx]
