@@ -15,6 +15,12 @@ null value, bounds, unit and doc). This module adds what the closed loop needs o
 
 Adding an effect = adding one :class:`FitEffect` to :data:`FIT_EFFECTS` (or calling
 :func:`register_effect`) for an effect that ``core.model.EFFECTS`` simulates.
+
+Not every model effect is a default candidate: ``active_ends`` (contractile anchors) is
+simulated but not registered here, because it absorbs discretisation error — fitting a 5 × 15
+network to the output of an effect-free 9 × 29 one, the loop accepted a = 0.068 (held-out gain
+≥ 10 %), and on the real microbundle it did not lower the error (3.054 → 3.056 µm). Register
+it (``register_effect``) to test it on data where the VP grid stops far from the pillars.
 """
 
 from __future__ import annotations
@@ -176,11 +182,6 @@ def _ends(v):
     return f"tissue between the outermost particles and the pillars {r:.3g}× as stiff as the tracked tissue"
 
 
-def _active_ends(v):
-    a = v.get("connector_activation", 0.0)
-    return f"the tissue between the outermost particles and the pillars contracts with {a:.3g}× the tissue's active tension"
-
-
 def _aniso(v):
     r = v.get("transverse_ratio", 1.0)
     return f"transverse/diagonal elements {r:.3g}× as stiff as axial ones (anisotropy ratio {r:.3g})"
@@ -285,13 +286,7 @@ for _e in (
         (FitParam("connector_ratio", "log", 0.1, 0.02, 50.0),),
         _ends,
     ),
-    FitEffect(
-        "active_ends",
-        "The tissue between the outermost particles and the pillars is contractile muscle too "
-        "(the VP grid covers only part of the tissue), not a passive anchor.",
-        (FitParam("connector_activation", "lin", 0.1, 0.0, 3.0),),
-        _active_ends,
-    ),
+
 ):
     register_effect(_e)
 
