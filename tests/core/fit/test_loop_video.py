@@ -67,3 +67,13 @@ def test_video_pipeline_null_adds_nothing(seed):
     assert rep.verdict.startswith("no missing effect found")
     bg = res.run.summary["background"]
     assert bg["n_points"] >= 3 and max(abs(v) for v in bg["velocity_um_s"]) < 0.05
+
+
+def test_video_pipeline_two_effects_both_found():
+    effects = {"activation_delay": {"slowness_ms_per_mm": 30.0}, "pillar_asymmetry": {"stiffness_ratio_right_left": 1.8}}
+    _res, rep = _track_and_loop(effects, seed=1)
+    assert sorted(rep.effects_added) == sorted(effects), rep.verdict
+    assert rep.rms_after_um <= rep.rms_before_um / 3
+    v = rep.final_fit.values
+    assert v["pillar_asymmetry.stiffness_ratio_right_left"] == pytest.approx(1.8, rel=0.2)
+    assert v["activation_delay.slowness_ms_per_mm"] == pytest.approx(30.0, rel=0.35)
