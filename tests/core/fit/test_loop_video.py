@@ -77,3 +77,25 @@ def test_video_pipeline_two_effects_both_found():
     v = rep.final_fit.values
     assert v["pillar_asymmetry.stiffness_ratio_right_left"] == pytest.approx(1.8, rel=0.2)
     assert v["activation_delay.slowness_ms_per_mm"] == pytest.approx(30.0, rel=0.35)
+
+
+@pytest.mark.parametrize("effect, pars, found", [
+    # identifiable on this video: the transverse motion of a 64–128 px wide strip carries the
+    # anisotropy; relative motion of neighbouring VPs the element dashpots; the end columns' lag
+    # behind the pillars the anchor stiffness
+    ("anisotropy", {"transverse_ratio": 3.0}, True),
+    ("element_viscosity", {"eta_kPa_s": 0.5}, True),
+    ("end_stiffness", {"connector_ratio": 3.0}, True),
+    # peak strain ~1 %: exp(β ε) with β = 10 changes the stiffness by ~10 % at peak, which the
+    # base E and twitch absorb — present in the truth, invisible in the data: not claimed
+    ("strain_stiffening", {"beta": 10.0}, False),
+])
+def test_video_pipeline_identifiability(effect, pars, found):
+    _res, rep = _track_and_loop({effect: pars}, seed=1)
+    if found:
+        assert rep.effects_added == [effect], rep.verdict
+        (name, true), = pars.items()
+        assert rep.final_fit.values[f"{effect}.{name}"] == pytest.approx(true, rel=0.3)
+        assert rep.heldout_rms_after_um < 0.8 * rep.heldout_rms_before_um
+    else:
+        assert rep.effects_added == [], rep.verdict
