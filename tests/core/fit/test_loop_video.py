@@ -96,6 +96,6 @@ def test_video_pipeline_identifiability(effect, pars, found):
         assert rep.effects_added == [effect], rep.verdict
         (name, true), = pars.items()
         assert rep.final_fit.values[f"{effect}.{name}"] == pytest.approx(true, rel=0.3)
-        assert rep.heldout_rms_after_um < 0.8 * rep.heldout_rms_before_um
+        assert rep.heldout_rms_after_um < 0.9 * rep.heldout_rms_before_um  # the acceptance rule: ≥ 10 %
     else:
         assert rep.effects_added == [], rep.verdict
