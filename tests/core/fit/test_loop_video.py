@@ -99,3 +99,30 @@ def test_video_pipeline_identifiability(effect, pars, found):
         assert rep.heldout_rms_after_um < 0.9 * rep.heldout_rms_before_um  # the acceptance rule: ≥ 10 %
     else:
         assert rep.effects_added == [], rep.verdict
+
+
+def test_video_pipeline_other_geometry_and_frame_rate():
+    """Not the demo's sample: a tissue tilted by 6.8°, wider, other pillars, 75 fps, 1.5 Hz,
+    a different twitch and material, a soft *right* pillar (ratio < 1) — same loop, same result."""
+    from napari_eht_vp.core.model import ModelParams
+    from napari_eht_vp.core.model.source import NetworkSource
+    from napari_eht_vp.core.particles import GridParams
+    from napari_eht_vp.core.pillars import PillarParams
+    from napari_eht_vp.core.pipeline import run_track
+    from napari_eht_vp.core.synthetic import SyntheticParams, generate
+    from napari_eht_vp.core.twitch import HillTwitch
+
+    sp = SyntheticParams(shape_yx=(240, 560), n_frames=150, fps=75.0, seed=1, noise_sigma=0.003,
+                         pillar_left_yx=(100.0, 70.0), pillar_right_yx=(150.0, 490.0), pillar_radius_px=30.0,
+                         tissue_width_px=70.0, tissue_end_width_px=140.0)
+    mp = ModelParams(E_kPa=10.0, thickness_um=100.0, pillar_k_uN_per_um=3.0,
+                     twitch=HillTwitch(peak_kPa=1.0, rate_hz=1.5, onset_s=0.2),
+                     effects={"pillar_asymmetry": {"stiffness_ratio_right_left": 0.5}})
+    rec = generate(sp, NetworkSource(sp, mp, rows=6, cols=20))
+    pts = sp.pillar_points()
+    res = run_track(rec.video, roi=sp.roi_polygon(), grid=GridParams(rows=5, cols=18),
+                    pillars=PillarParams(left=pts["left"], right=pts["right"], stiffness_uN_per_um=3.0))
+    rep = run_loop(res.run)
+    assert rep.effects_added == ["pillar_asymmetry"], rep.verdict
+    assert rep.rms_after_um <= rep.rms_before_um / 3
+    assert rep.final_fit.values["pillar_asymmetry.stiffness_ratio_right_left"] == pytest.approx(0.5, rel=0.1)
