@@ -111,6 +111,28 @@ def _edge_radii(disc_radius_px, params: PillarParams):
     return {side: float(r) / f for side, r in dict(disc_radius_px).items()}
 
 
+#: the refinement patches of the end columns stop this far (px) beyond the outermost VPs
+REFINE_AXIAL_MARGIN_PX = 2.0
+
+
+def _refine_mask(roi_poly, shape, vp, axis, margin_px: float = REFINE_AXIAL_MARGIN_PX) -> np.ndarray:
+    """Pixels the VP refinement may use: inside the ROI *and* within the axial extent of the VP
+    grid (± ``margin_px``).
+
+    Beyond the outermost VP columns lies the tissue anchoring the strip to the pillars, where the
+    strain changes abruptly (measured on the demo's model-driven sample, 0.4 % noise: the end
+    columns' error at peak 0.19 px with the whole ROI, 0.086 px with the band; all VPs
+    0.050 → 0.033 px RMS, rest noise 0.023 → 0.025 px). The end VPs are then measured from the
+    grid side, like the field the model's nodes stand for.
+    """
+    m = roi_mask(roi_poly, shape)
+    a = np.asarray(axis, float)
+    s_vp = np.asarray(vp, float) @ a
+    yy, xx = np.mgrid[0:shape[0], 0:shape[1]]
+    s = yy * a[0] + xx * a[1]
+    return m & (s >= s_vp.min() - margin_px) & (s <= s_vp.max() + margin_px)
+
+
 def run_track(
     video=None,
     session: Session | str | Path | None = None,
@@ -260,7 +282,7 @@ def run_track(
             progress(done, total)
 
     all_pts = vp if extra is None else np.vstack([vp, extra])
-    mask = roi_mask(roi_poly, shape) if roi_poly is not None else None
+    mask = _refine_mask(roi_poly, shape, vp, axis) if roi_poly is not None else None
     refine_sel = np.arange(all_pts.shape[0]) < vp.shape[0]  # refine the VPs, not the pillar-disc pixels
     res = track_points(frames, all_pts, fp, bbox, reference=ref, progress=flow_progress, cache=cache, mask=mask,
                        refine=refine_sel)

@@ -86,9 +86,11 @@ def test_video_pipeline_two_effects_both_found():
     ("anisotropy", {"transverse_ratio": 3.0}, True),
     ("element_viscosity", {"eta_kPa_s": 0.5}, True),
     ("end_stiffness", {"connector_ratio": 3.0}, True),
-    # peak strain ~1 %: exp(β ε) with β = 10 changes the stiffness by ~10 % at peak, which the
-    # base E and twitch absorb — present in the truth, invisible in the data: not claimed
-    ("strain_stiffening", {"beta": 10.0}, False),
+    # the strain differs along the strip (ends vs middle), so β = 10 (stiffness × 1.1 at the
+    # ~1 % peak strain) is found; β = 3 (× 1.03) is in the truth but below the tracking floor
+    # (base RMS 0.120 vs 0.118 µm without it): not claimed
+    ("strain_stiffening", {"beta": 10.0}, True),
+    ("strain_stiffening", {"beta": 3.0}, False),
 ])
 def test_video_pipeline_identifiability(effect, pars, found):
     _res, rep = _track_and_loop({effect: pars}, seed=1)
