@@ -382,7 +382,7 @@ class FitOptions:
         their edge radii (``summary["pillar_tracking"]["edge_radius_px"]``; default); False = at
         the pillar centres (the connectors of a pillar meet in one point). Measured on
         model-driven videos whose generator attaches on the rims (5 × 16 VPs, TV-L1, ground
-        truth tracks, no effect): base-fit residual 0.070 µm with rim attachment; centre
+        truth tracks, no effect): base-fit residual 0.056 µm with rim attachment; centre
         attachment cannot reproduce the ends (0.4–0.6 µm at the end columns).
     """
 

@@ -203,6 +203,15 @@ def score_candidates(problem: FitProblem, fit: FitResult, candidates: list[str],
     return out
 
 
+def contradiction(problem: FitProblem, effect: str, values: dict, sigma: dict | None = None) -> str | None:
+    """Why the run's independent measurements (``problem.evidence``) contradict ``effect`` at
+    ``values`` (``FitEffect.check``), or None."""
+    spec = FIT_EFFECTS.get(effect)
+    if spec is None or spec.check is None or not problem.evidence:
+        return None
+    return spec.check(values, sigma or {}, problem.evidence)
+
+
 def bic_delta(problem: FitProblem, old: FitResult, new: FitResult) -> float:
     """ΔBIC (new − old) with effective sample size n/κ and unknown noise scale."""
     n_eff = max(old.n_resid / problem.noise.inflation, 2.0)
@@ -253,11 +262,9 @@ def refit_with(problem: FitProblem, fit: FitResult, score: CandidateScore,
     if not any(v >= opt.min_z for v in z.values()):
         reasons.append(f"effect parameters within {opt.min_z:g} σ of their null value (z = "
                        + ", ".join(f"{v:.2f}" for v in z.values()) + ")")
-    spec = FIT_EFFECTS.get(score.effect)
-    if spec is not None and spec.check is not None and problem.evidence:
-        contra = spec.check(new.values, new.sigma, problem.evidence)
-        if contra:
-            reasons.append(contra)
+    contra = contradiction(problem, score.effect, new.values, new.sigma)
+    if contra:
+        reasons.append(contra)
     accepted = not reasons
     reason = (f"accepted: ΔBIC = {dbic:.1f}, {where} RMS −{100 * gain:.1f} %" if accepted else "; ".join(reasons))
     return RefitOutcome(score.effect, new, dbic, hgain, tgain, z, accepted, reason)

@@ -164,12 +164,9 @@ def _drift_check(values: dict, sigma: dict, evidence: dict) -> str | None:
     keys = ("drift_y_um_s", "drift_x_um_s")
     vf = [float(values.get(f"rigid_drift.{k}", 0.0)) for k in keys]
     sf = [float(sigma.get(f"rigid_drift.{k}", 0.0) or 0.0) for k in keys]
-    bad = []
-    for i in range(2):
-        tol = 3.0 * math.hypot(float(sb[i]), sf[i] if math.isfinite(sf[i]) else 0.0) + 0.25 * abs(vf[i]) + 0.02
-        if abs(vf[i] - float(vb[i])) > tol:
-            bad.append(i)
-    if not bad:
+    tol = [3.0 * math.hypot(float(sb[i]), sf[i] if math.isfinite(sf[i]) else 0.0) + 0.25 * abs(vf[i]) + 0.02
+           for i in range(2)]
+    if all(abs(vf[i] - float(vb[i])) <= tol[i] for i in range(2)):
         return None
     n = evidence.get("background_n_points", "?")
     return (f"the static background contradicts it: background drift ({vb[0]:+.3g}, {vb[1]:+.3g}) ± "

@@ -17,7 +17,7 @@ import time
 
 from ..rundir import RunData
 from .base import FitOptions, FitResult, build_problem, fit_problem_base
-from .diagnose import DiagnoseOptions, default_candidates, refit_with, score_candidates
+from .diagnose import DiagnoseOptions, contradiction, default_candidates, refit_with, score_candidates
 from .library import FIT_EFFECTS
 from .problem import FitProblem
 
@@ -129,12 +129,10 @@ def run_loop(run: RunData | None = None, fit_options: FitOptions | None = None,
                 not_dist[s.effect] = s.note
         contradicted = {}
         for s in scores:  # independent measurements rule a candidate out before any refit
-            spec = FIT_EFFECTS.get(s.effect)
-            if spec is not None and spec.check is not None and problem.evidence:
-                why = spec.check(s.linear_values, {}, problem.evidence)
-                if why:
-                    contradicted[s.effect] = why
-                    s.note = (s.note + "; " if s.note else "") + why
+            why = contradiction(problem, s.effect, s.linear_values)
+            if why:
+                contradicted[s.effect] = why
+                s.note = (s.note + "; " if s.note else "") + why
         top = [s for s in scores if s.distinguishable and s.log10_p < math.log10(dopt.alpha)
                and s.explained >= dopt.min_explained and s.effect not in contradicted][: dopt.n_refit]
         refits = []
