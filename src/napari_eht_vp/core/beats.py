@@ -147,6 +147,8 @@ class BeatParams(Params):
     cross_section_shape: str = ui("ellipse", label="cross-section shape", choices=("ellipse", "rectangle"),
                                   advanced=True, help="Ellipse: π/4 · width · thickness; rectangle: width · thickness.")
 
+    param_prefix = "beats"
+
     def __post_init__(self):
         if self.cross_section_shape not in CROSS_SECTION_SHAPES:
             raise InputError(f"cross_section_shape must be one of {CROSS_SECTION_SHAPES}, "
@@ -156,7 +158,8 @@ class BeatParams(Params):
             if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise InputError(f"{name} must be a positive number (got {v!r}).", param=f"beats.{name}")
         if not (0 < self.irregular_fraction < 10):
-            raise InputError(f"irregular_fraction must be in (0, 10), got {self.irregular_fraction!r}.")
+            raise InputError(f"irregular_fraction must be in (0, 10), got {self.irregular_fraction!r}.",
+                             param=self.param_of("irregular_fraction"))
 
 
 @dataclasses.dataclass

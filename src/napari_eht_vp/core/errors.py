@@ -23,7 +23,7 @@ __all__ = [
     "SimulationError",
     "EHTWarning", "BeatWarning", "AliasingWarning", "StabilityWarning", "RestFrameWarning",
     "NoStiffnessWarning", "ColorConversionWarning", "TimeAxisWarning", "ShortReadWarning", "DataWarning",
-    "PillarEdgeWarning", "require_positive", "user_message",
+    "PillarEdgeWarning", "require_positive", "user_message", "control_of",
 ]
 
 
@@ -161,12 +161,27 @@ def require_positive(value, *, param: str, what: str, needed_by: str) -> float:
     return v
 
 
+def control_of(controls: Mapping, param: str):
+    """``controls[param]``, else the entry of its nearest ``"prefix."`` key (see :func:`user_message`);
+    ``()`` when there is none."""
+    if param in controls:
+        return controls[param]
+    parts = str(param).split(".")
+    for i in range(len(parts) - 1, 0, -1):
+        key = ".".join(parts[:i]) + "."
+        if key in controls:
+            return controls[key]
+    return ()
+
+
 def user_message(exc, controls: Mapping[str, str | Sequence[str]] | None = None, template: str = "Use {}.") -> str:
     """The message of an error or warning, followed by the front end's control for its ``param``.
 
     ``controls`` maps a ``param`` (each, for a tuple) to the control(s) of one front end (CLI flags, GUI field
-    labels); ``template`` words the pointer (``"Use {}."``, ``"Set the field {}."``). Without a
-    ``param``, or one the front end has no control for, the message is returned unchanged.
+    labels); a key ending in ``"."`` (``"model."``) stands for every param below it without a key of
+    its own (``"model.E_kPa"``, the nearest such key first). ``template`` words the pointer (``"Use {}."``,
+    ``"Set the field {}."``). Without a ``param``, or one the front end has no control for, the message
+    is returned unchanged.
     """
     msg = str(exc)
     param = getattr(exc, "param", None)
@@ -174,7 +189,7 @@ def user_message(exc, controls: Mapping[str, str | Sequence[str]] | None = None,
         return msg
     names = []
     for p in (param,) if isinstance(param, str) else param:
-        c = controls.get(p, ())
+        c = control_of(controls, p)
         names += [c] if isinstance(c, str) else list(c)
     if not names:
         return msg

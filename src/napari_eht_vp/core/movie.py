@@ -53,13 +53,15 @@ class MovieParams(Params):
     margin_px: int = 30
     frames: list | None = None
 
+    param_prefix = "movie"
+
     def __post_init__(self):
         if not (self.magnify > 0):
-            raise InputError(f"magnify must be > 0, got {self.magnify!r}.")
+            raise InputError(f"magnify must be > 0, got {self.magnify!r}.", param=self.param_of("magnify"))
         if self.fps is not None and not self.fps > 0:
-            raise InputError(f"movie fps must be > 0, got {self.fps!r}.")
+            raise InputError(f"movie fps must be > 0, got {self.fps!r}.", param=self.param_of("fps"))
         if self.scale is not None and not 0.1 <= self.scale <= 16:
-            raise InputError(f"movie scale must be in [0.1, 16], got {self.scale!r}.")
+            raise InputError(f"movie scale must be in [0.1, 16], got {self.scale!r}.", param=self.param_of("scale"))
 
 
 @dataclasses.dataclass

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import typing
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 from .errors import InputError
 
@@ -64,7 +64,20 @@ def _to_jsonable(value: Any) -> Any:
 
 @dataclasses.dataclass
 class Params:
-    """Base class: a dataclass that converts to and from JSON-compatible dicts."""
+    """Base class: a dataclass that converts to and from JSON-compatible dicts.
+
+    ``param_prefix``: where the class's fields live for a session or a script ("grid",
+    "pillars", "flow.tvl1", "model", "model.twitch", ...); a validation error about field ``f``
+    carries ``param=cls.param_of("f")`` (``"grid.rows"``), which the CLI maps to a flag and the
+    GUI to a field (:func:`napari_eht_vp.core.errors.user_message`).
+    """
+
+    param_prefix: ClassVar[str] = ""
+
+    @classmethod
+    def param_of(cls, name: str) -> str:
+        """The ``param`` of field ``name`` in errors (``"<param_prefix>.<name>"``)."""
+        return f"{cls.param_prefix}.{name}" if cls.param_prefix else name
 
     def to_dict(self) -> dict:
         return _to_jsonable(self)
@@ -81,7 +94,9 @@ class Params:
         unknown = sorted(set(data) - set(fields))
         if unknown:
             raise InputError(
-                f"{cls.__name__}: unknown parameter(s) {unknown}; valid names are {sorted(fields)}."
+                f"{cls.__name__}: unknown parameter(s) {unknown}; valid names are {sorted(fields)}.",
+                param=(None if not cls.param_prefix else cls.param_of(unknown[0]) if len(unknown) == 1
+                       else tuple(cls.param_of(k) for k in unknown)),
             )
         hints = typing.get_type_hints(cls)
         kwargs = {}

@@ -60,6 +60,8 @@ class GridParams(Params):
                                    help="Rows × columns only: columns are placed where the tissue is at least this "
                                         "fraction of its widest part wide.")
 
+    param_prefix = "grid"
+
     def validate(self) -> "GridParams":
         if self.spacing_um is not None:
             if not (np.isfinite(self.spacing_um) and self.spacing_um > 0):
@@ -68,13 +70,13 @@ class GridParams(Params):
         else:
             for name in ("rows", "cols"):
                 v = getattr(self, name)
-                if v is None or int(v) != v or int(v) < 1:
+                if v is None or not (np.isfinite(float(v)) and int(v) == v and int(v) >= 1):
                     raise InputError(f"Grid {name} must be a positive integer (got {v}); give e.g. rows=5, cols=20, "
                                      "or a spacing_um.", param=f"grid.{name}")
         if self.inset_px < 0:
             raise InputError(f"Grid inset must be >= 0 px (got {self.inset_px}).", param="grid.inset_px")
         if not 0 <= self.min_width_fraction <= 1:
-            raise InputError("Grid min_width_fraction must lie in [0, 1].")
+            raise InputError("Grid min_width_fraction must lie in [0, 1].", param=self.param_of("min_width_fraction"))
         return self
 
 

@@ -151,13 +151,18 @@ class PillarParams(Params):
     max_radius_px: float = ui(80.0, label="largest pillar radius", unit="px", min=1, max=5000, advanced=True,
                               help="Largest pillar-top radius the automatic search considers.")
 
+    param_prefix = "pillars"
+
     def validate(self, shape_yx=None) -> "PillarParams":
         if self.method not in PILLAR_METHODS:
-            raise InputError(f"Pillar method must be one of {PILLAR_METHODS}, got {self.method!r}.")
+            raise InputError(f"Pillar method must be one of {PILLAR_METHODS}, got {self.method!r}.",
+                             param=self.param_of("method"))
         if self.radius_px is not None and not self.radius_px >= 1:
-            raise InputError(f"Pillar patch radius must be >= 1 px (got {self.radius_px}).")
+            raise InputError(f"Pillar patch radius must be >= 1 px (got {self.radius_px}).",
+                             param=self.param_of("radius_px"))
         if not 0 < self.edge_fraction <= 1.5:
-            raise InputError(f"Pillar edge_fraction must be in (0, 1.5] (got {self.edge_fraction}).")
+            raise InputError(f"Pillar edge_fraction must be in (0, 1.5] (got {self.edge_fraction}).",
+                             param=self.param_of("edge_fraction"))
         for side in ("left", "right"):
             pts = getattr(self, side)
             if pts is None and shape_yx is None and self.left is None and self.right is None:
@@ -179,10 +184,11 @@ class PillarParams(Params):
                     p = arr[bad][0]
                     raise InputError(f"The {side} pillar point [y={p[0]:.1f}, x={p[1]:.1f}] px lies outside "
                                      f"the {Y} x {X} px frame; place it on the pillar top.", param="pillars")
-        for k in (self.stiffness_uN_per_um, self.stiffness_right_uN_per_um):
+        for name in ("stiffness_uN_per_um", "stiffness_right_uN_per_um"):
+            k = getattr(self, name)
             if k is not None and not (isinstance(k, (int, float)) and np.isfinite(k) and k > 0):
                 raise InputError(f"Pillar stiffness must be a finite number > 0 µN/µm (got {k}).",
-                                 param="pillars.stiffness_uN_per_um")
+                                 param=self.param_of(name))
         return self
 
     def points(self) -> dict:

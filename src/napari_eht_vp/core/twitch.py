@@ -87,11 +87,15 @@ class HillTwitch(Params):
     n_beats: int | None = ui(None, label="number of beats", min=0, max=100000, none="all", advanced=True,
                              help="Stop after this many beats.")
 
+    param_prefix = "model.twitch"
+
     def __post_init__(self):
-        if self.rise_s <= 0 or self.decay_s <= 0 or self.rise_hill <= 0 or self.decay_hill <= 0:
-            raise InputError("HillTwitch: rise_s, decay_s and the Hill exponents must be > 0.")
-        if self.rate_hz < 0:
-            raise InputError("HillTwitch: rate_hz must be >= 0 (0 = a single twitch).")
+        bad = [n for n in ("rise_s", "decay_s", "rise_hill", "decay_hill") if not getattr(self, n) > 0]
+        if bad:
+            raise InputError(f"HillTwitch: rise_s, decay_s and the Hill exponents must be > 0 (not {', '.join(bad)}).",
+                             param=tuple(self.param_of(n) for n in bad) if len(bad) > 1 else self.param_of(bad[0]))
+        if not self.rate_hz >= 0:
+            raise InputError("HillTwitch: rate_hz must be >= 0 (0 = a single twitch).", param=self.param_of("rate_hz"))
 
     # -- shape -----------------------------------------------------------------------
     def _norm(self) -> float:
@@ -166,6 +170,8 @@ class TraceTwitch(Params):
     ``time_s`` and ``tension_kPa`` are equal-length lists. ``scale`` multiplies the trace.
     """
 
+    param_prefix = "model.twitch"
+
     time_s: list = dataclasses.field(default_factory=list)
     tension_kPa_values: list = dataclasses.field(default_factory=list)
     scale: float = 1.0
@@ -174,9 +180,10 @@ class TraceTwitch(Params):
         t = np.asarray(self.time_s, float)
         v = np.asarray(self.tension_kPa_values, float)
         if t.ndim != 1 or t.shape != v.shape or t.size < 2:
-            raise InputError("TraceTwitch: need two equal-length columns time_s, tension_kPa with >= 2 rows.")
+            raise InputError("TraceTwitch: need two equal-length columns time_s, tension_kPa with >= 2 rows.",
+                             param=(self.param_of("time_s"), self.param_of("tension_kPa_values")))
         if np.any(np.diff(t) <= 0):
-            raise InputError("TraceTwitch: time_s must be strictly increasing.")
+            raise InputError("TraceTwitch: time_s must be strictly increasing.", param=self.param_of("time_s"))
 
     @classmethod
     def from_csv(cls, path) -> "TraceTwitch":

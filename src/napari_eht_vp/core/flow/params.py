@@ -60,6 +60,8 @@ DIS_PRESETS = ("ultrafast", "fast", "medium")
 
 
 def _positive(cls: str, name: str, value, *, allow_zero: bool = False, integer: bool = False, param=None):
+    """Refuse ``value`` unless it is a finite number > 0 (``allow_zero``: >= 0; ``integer``: whole);
+    the error's ``param`` is ``param`` or the field's (``cls`` is the class name)."""
     ok_type = isinstance(value, (int, float)) and not isinstance(value, bool)
     if integer:
         ok_type = ok_type and float(value).is_integer()
@@ -67,7 +69,7 @@ def _positive(cls: str, name: str, value, *, allow_zero: bool = False, integer: 
         what = "a non-negative" if allow_zero else "a positive"
         kind = "integer" if integer else "number"
         raise InputError(f"{cls}.{name} must be {what} {kind}, got {value!r}. Fix the flow parameters.",
-                         param=param)
+                         param=param or globals()[cls].param_of(name))  # the class of that name below
 
 
 @dataclasses.dataclass
@@ -126,6 +128,8 @@ class TVL1Params(Params):
     images stretched to 0–255 first (``attachment = 255·λ``; not 0.1).
     """
 
+    param_prefix = "flow.tvl1"
+
     tau: float = 0.25
     lambda_: float = 0.1
     theta: float = 0.3
@@ -147,7 +151,8 @@ class TVL1Params(Params):
         c = "TVL1Params"
         _positive(c, "tau", self.tau)
         if self.tau > 0.25:
-            raise InputError(f"{c}.tau must be ≤ 0.25 (the dual step diverges above), got {self.tau}.")
+            raise InputError(f"{c}.tau must be ≤ 0.25 (the dual step diverges above), got {self.tau}.",
+                             param=self.param_of("tau"))
         _positive(c, "lambda_", self.lambda_)
         _positive(c, "theta", self.theta)
         for name in ("n_scales", "n_warps", "max_iterations", "warm_n_scales", "warm_n_warps"):
@@ -157,9 +162,10 @@ class TVL1Params(Params):
         _positive(c, "presmooth_sigma", self.presmooth_sigma, allow_zero=True)
         if not (isinstance(self.zoom_factor, (int, float)) and 0.0 < self.zoom_factor < 1.0):
             raise InputError(f"{c}.zoom_factor (scale step) must be in (0, 1), got {self.zoom_factor!r}; "
-                             "OpenCV uses 0.8, IPOL 0.5.")
+                             "OpenCV uses 0.8, IPOL 0.5.", param=self.param_of("zoom_factor"))
         if self.normalization not in ("minmax", "none"):
-            raise InputError(f"{c}.normalization must be 'minmax' or 'none', got {self.normalization!r}.")
+            raise InputError(f"{c}.normalization must be 'minmax' or 'none', got {self.normalization!r}.",
+                             param=self.param_of("normalization"))
         self.median_filtering = bool(self.median_filtering)
         return self
 
@@ -173,7 +179,8 @@ class TVL1Params(Params):
         if isinstance(data, dict) and "lambda" in data:
             data = dict(data)
             if "lambda_" in data:
-                raise InputError("TVL1Params: give either 'lambda' or 'lambda_', not both.")
+                raise InputError("TVL1Params: give either 'lambda' or 'lambda_', not both.",
+                                 param=cls.param_of("lambda_"))
             data["lambda_"] = data.pop("lambda")
         return super().from_dict(data)
 
@@ -202,6 +209,8 @@ class DISParams(Params):
         OpenCV switches.
     """
 
+    param_prefix = "flow.dis"
+
     preset: str = "medium"
     finest_scale: int | None = 0
     patch_size: int | None = None
@@ -219,7 +228,8 @@ class DISParams(Params):
 
     def validate(self) -> "DISParams":
         if self.preset not in DIS_PRESETS:
-            raise InputError(f"DISParams.preset must be one of {DIS_PRESETS}, got {self.preset!r}.")
+            raise InputError(f"DISParams.preset must be one of {DIS_PRESETS}, got {self.preset!r}.",
+                             param=self.param_of("preset"))
         for name in ("finest_scale", "variational_refinement_iterations"):
             v = getattr(self, name)
             if v is not None:
@@ -258,6 +268,8 @@ class FarnebackParams(Params):
         Gaussian instead of box averaging window (``OPTFLOW_FARNEBACK_GAUSSIAN``).
     """
 
+    param_prefix = "flow.farneback"
+
     pyr_scale: float = 0.5
     levels: int = 4
     winsize: int = 21
@@ -272,7 +284,7 @@ class FarnebackParams(Params):
     def validate(self) -> "FarnebackParams":
         c = "FarnebackParams"
         if not (isinstance(self.pyr_scale, (int, float)) and 0.0 < self.pyr_scale < 1.0):
-            raise InputError(f"{c}.pyr_scale must be in (0, 1), got {self.pyr_scale!r}.")
+            raise InputError(f"{c}.pyr_scale must be in (0, 1), got {self.pyr_scale!r}.", param=self.param_of("pyr_scale"))
         for name in ("levels", "winsize", "iterations", "poly_n"):
             _positive(c, name, getattr(self, name), integer=True)
             setattr(self, name, int(getattr(self, name)))
@@ -310,6 +322,8 @@ class FlowParams(Params):
         docs/performance.md).
     """
 
+    param_prefix = "flow"
+
     method: str = ui("tvl1", label="flow method", choices=METHODS,
                      help="tvl1: the most accurate (TV-L1, the study's method); dis and farneback: faster, "
                           "for a quick look.")
@@ -338,16 +352,18 @@ class FlowParams(Params):
 
     def validate(self) -> "FlowParams":
         if self.method not in METHODS:
-            raise InputError(f"FlowParams.method must be one of {METHODS}, got {self.method!r}.")
+            raise InputError(f"FlowParams.method must be one of {METHODS}, got {self.method!r}.",
+                             param=self.param_of("method"))
         if self.mode not in MODES:
-            raise InputError(f"FlowParams.mode must be one of {MODES}, got {self.mode!r}.")
+            raise InputError(f"FlowParams.mode must be one of {MODES}, got {self.mode!r}.", param=self.param_of("mode"))
         for name, cls in (("tvl1", TVL1Params), ("dis", DISParams), ("farneback", FarnebackParams)):
             v = getattr(self, name)
             if isinstance(v, dict):
                 v = cls.from_dict(v)
                 setattr(self, name, v)
             if not isinstance(v, cls):
-                raise InputError(f"FlowParams.{name} must be a {cls.__name__}, got {type(v).__name__}.")
+                raise InputError(f"FlowParams.{name} must be a {cls.__name__}, got {type(v).__name__}.",
+                                 param=self.param_of(name))
         if self.reference_frame is not None:
             _positive("FlowParams", "reference_frame", self.reference_frame, allow_zero=True, integer=True,
                       param="reference_frame")

@@ -67,21 +67,30 @@ class HimcesSettings(Params):
     sl_um: float = 1.9
     nai_mM: float | None = NAI_REFERENCE_mM
 
+    param_prefix = "himces"
+
     def __post_init__(self):
         if not (np.isfinite(self.rate_hz) and 0 <= self.rate_hz <= 4.0):
-            raise InputError(f"hiMCES: rate_hz must be 0 (spontaneous) or a pacing rate in (0, 4] Hz, got {self.rate_hz!r}.")
+            raise InputError(f"hiMCES: rate_hz must be 0 (spontaneous) or a pacing rate in (0, 4] Hz, got {self.rate_hz!r}.",
+                             param=self.param_of("rate_hz"))
         if self.mode not in MODES:
-            raise InputError(f"hiMCES: mode must be one of {list(MODES)}, got {self.mode!r}.")
+            raise InputError(f"hiMCES: mode must be one of {list(MODES)}, got {self.mode!r}.",
+                             param=self.param_of("mode"))
         if self.condition not in mdl.CONDITIONS:
-            raise InputError(f"hiMCES: condition must be one of {list(mdl.CONDITIONS)}, got {self.condition!r}.")
+            raise InputError(f"hiMCES: condition must be one of {list(mdl.CONDITIONS)}, got {self.condition!r}.",
+                             param=self.param_of("condition"))
         if self.severity not in (1, 2):
-            raise InputError(f"hiMCES: severity must be 1 (SEV1) or 2 (SEV2), got {self.severity!r}.")
+            raise InputError(f"hiMCES: severity must be 1 (SEV1) or 2 (SEV2), got {self.severity!r}.",
+                             param=self.param_of("severity"))
         if self.ikatp not in ("kazbanov", "ledezma"):
-            raise InputError(f"hiMCES: ikatp must be 'kazbanov' or 'ledezma', got {self.ikatp!r}.")
+            raise InputError(f"hiMCES: ikatp must be 'kazbanov' or 'ledezma', got {self.ikatp!r}.",
+                             param=self.param_of("ikatp"))
         if not (1.7 <= self.sl_um <= 2.3):
-            raise InputError(f"hiMCES: sl_um must be within 1.7–2.3 µm (overlap model), got {self.sl_um!r}.")
+            raise InputError(f"hiMCES: sl_um must be within 1.7–2.3 µm (overlap model), got {self.sl_um!r}.",
+                             param=self.param_of("sl_um"))
         if self.nai_mM is not None and not (np.isfinite(self.nai_mM) and 2.0 <= self.nai_mM <= 30.0):
-            raise InputError(f"hiMCES: nai_mM must be null (free Na⁺) or within 2–30 mM, got {self.nai_mM!r}.")
+            raise InputError(f"hiMCES: nai_mM must be null (free Na⁺) or within 2–30 mM, got {self.nai_mM!r}.",
+                             param=self.param_of("nai_mM"))
         self.nai_mM = None if self.nai_mM is None else float(self.nai_mM)
         self.rate_hz = float(self.rate_hz)
         self.severity = int(self.severity)

@@ -49,14 +49,19 @@ class HimcesTwitch(Params):
     time_scale: float = 1.0
     n_beats: int | None = None
 
+    param_prefix = "model.twitch"
+
     def __post_init__(self):
         if self.source != "himces":
-            raise InputError(f"HimcesTwitch: source must be 'himces', got {self.source!r}.")
+            raise InputError(f"HimcesTwitch: source must be 'himces', got {self.source!r}.",
+                             param=self.param_of("source"))
         if self.peak_kPa is not None and not (np.isfinite(self.peak_kPa) and self.peak_kPa >= 0):
-            raise InputError("HimcesTwitch: peak_kPa must be >= 0 or null (the model's own kPa).")
+            raise InputError("HimcesTwitch: peak_kPa must be >= 0 or null (the model's own kPa).",
+                             param=self.param_of("peak_kPa"))
         if not (np.isfinite(self.time_scale) and 0.2 <= self.time_scale <= 5.0):
-            raise InputError(f"HimcesTwitch: time_scale must be within 0.2–5, got {self.time_scale!r}.")
-        self.settings()  # validates the hiMCES settings
+            raise InputError(f"HimcesTwitch: time_scale must be within 0.2–5, got {self.time_scale!r}.",
+                             param=self.param_of("time_scale"))
+        self.settings()  # validates the hiMCES settings (param "himces.<field>")
         self._shape = None
 
     def settings(self) -> HimcesSettings:

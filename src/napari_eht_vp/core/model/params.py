@@ -64,6 +64,8 @@ class ModelParams(Params):
     effects : extra physical effects, ``{name: {parameter: value}}`` (see ``EFFECTS``).
     """
 
+    param_prefix = "model"
+
     E_kPa: float = ui(10.0, label="tissue stiffness E (Young's modulus)", unit="kPa", min=1e-4, max=1e7,
                       help="How stiff the tissue is. hiPSC-CM tissues: about 2–16 kPa.")
     thickness_um: float = ui(100.0, label="tissue thickness", unit="µm", min=1e-3, max=1e5,
@@ -104,31 +106,42 @@ class ModelParams(Params):
     def __post_init__(self):
         self.twitch = twitch_from_dict(self.twitch)
         if not hasattr(self.twitch, "tension_kPa"):
-            raise InputError("ModelParams.twitch must have a tension_kPa(t_s, delay_s=...) method.")
+            raise InputError("ModelParams.twitch must have a tension_kPa(t_s, delay_s=...) method.",
+                             param=self.param_of("twitch"))
         for name in ("E_kPa", "thickness_um", "gamma_uN_s_per_um", "pillar_k_uN_per_um", "max_dt_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float, np.floating, np.integer)) and np.isfinite(v) and v > 0):
-                raise InputError(f"ModelParams.{name} must be a positive number, got {v!r}.")
+                raise InputError(f"ModelParams.{name} must be a positive number, got {v!r}.", param=self.param_of(name))
         for name in ("gamma_pillar_uN_s_per_um", "pillar_k_right_uN_per_um", "dt_s", "rtol"):
             v = getattr(self, name)
             if v is not None and not (np.isfinite(v) and v > 0):
-                raise InputError(f"ModelParams.{name} must be a positive number or null, got {v!r}.")
+                raise InputError(f"ModelParams.{name} must be a positive number or null, got {v!r}.",
+                                 param=self.param_of(name))
         if not (np.isfinite(self.dashpot_eta_kPa_s) and self.dashpot_eta_kPa_s >= 0):
-            raise InputError("ModelParams.dashpot_eta_kPa_s must be >= 0 (0 = no dashpot).")
+            raise InputError("ModelParams.dashpot_eta_kPa_s must be >= 0 (0 = no dashpot).",
+                             param=self.param_of("dashpot_eta_kPa_s"))
         if self.integrator not in INTEGRATORS:
-            raise InputError(f"ModelParams.integrator must be one of {list(INTEGRATORS)}, got {self.integrator!r}.")
+            raise InputError(f"ModelParams.integrator must be one of {list(INTEGRATORS)}, got {self.integrator!r}.",
+                             param=self.param_of("integrator"))
         if self.implicit_order not in (1, 2):
-            raise InputError("ModelParams.implicit_order must be 1 (backward Euler) or 2 (BDF2).")
+            raise InputError("ModelParams.implicit_order must be 1 (backward Euler) or 2 (BDF2).",
+                             param=self.param_of("implicit_order"))
         if self.activation_scale_rows is not None:
             s = np.asarray(self.activation_scale_rows, float)
             if s.ndim != 1 or not np.all(np.isfinite(s)) or np.any(s < 0):
-                raise InputError("ModelParams.activation_scale_rows must be a list of factors >= 0, top row first.")
+                raise InputError("ModelParams.activation_scale_rows must be a list of factors >= 0, top row first.",
+                                 param=self.param_of("activation_scale_rows"))
             self.activation_scale_rows = [float(v) for v in s]
         if self.effects is None:
             self.effects = {}
         from .effects import validate_effects
 
-        self.effects = validate_effects(self.effects)
+        try:
+            self.effects = validate_effects(self.effects)
+        except InputError as exc:
+            if exc.param is None:
+                exc.param = self.param_of("effects")
+            raise
 
     # -- derived ------------------------------------------------------------------------------
     @property
@@ -161,6 +174,7 @@ class ModelParams(Params):
         if isinstance(data, dict) and isinstance(data.get("twitch"), dict) and "unserialisable" in data["twitch"]:
             raise InputError(
                 f"ModelParams: the twitch source {data['twitch']['unserialisable']} was not saved; "
-                "use a HillTwitch or a TraceTwitch (CSV) to make the parameters reproducible."
+                "use a HillTwitch or a TraceTwitch (CSV) to make the parameters reproducible.",
+                param=cls.param_of("twitch"),
             )
         return super().from_dict(data)

@@ -159,9 +159,12 @@ class SyntheticParams(Params):
     seed: int = 0
     dtype: str = "uint16"
 
+    param_prefix = "synthetic"
+
     def __post_init__(self):
         if len(tuple(self.shape_yx)) != 2 or min(self.shape_yx) < 16:
-            raise InputError(f"SyntheticParams: shape_yx must be (Y, X) with both ≥ 16 px, got {self.shape_yx}.")
+            raise InputError(f"SyntheticParams: shape_yx must be (Y, X) with both ≥ 16 px, got {self.shape_yx}.",
+                             param=self.param_of("shape_yx"))
         self.shape_yx = (int(self.shape_yx[0]), int(self.shape_yx[1]))
         H, W = self.shape_yx
         scale = min(H / 200.0, W / 500.0)
@@ -186,7 +189,7 @@ class SyntheticParams(Params):
                      "mottle_sigma_px"):
             v = float(getattr(self, name))
             if not np.isfinite(v) or v <= 0:
-                raise InputError(f"SyntheticParams: {name} must be > 0 px, got {v}.")
+                raise InputError(f"SyntheticParams: {name} must be > 0 px, got {v}.", param=self.param_of(name))
             setattr(self, name, v)
         if self.edge_softness_px < 1.0:
             warnings.warn(
@@ -194,9 +197,11 @@ class SyntheticParams(Params):
                 "(power near Nyquist); sub-pixel ground-truth comparisons will be biased. Use ≥ 1.5 px.",
                 AliasingWarning, stacklevel=3)
         if self.pillar_ring_px >= self.pillar_radius_px:
-            raise InputError("SyntheticParams: pillar_ring_px must be smaller than pillar_radius_px.")
-        if int(self.n_frames) < 1:
-            raise InputError(f"SyntheticParams: n_frames must be ≥ 1, got {self.n_frames}.")
+            raise InputError("SyntheticParams: pillar_ring_px must be smaller than pillar_radius_px.",
+                             param=self.param_of("pillar_ring_px"))
+        if not (np.isfinite(float(self.n_frames)) and int(self.n_frames) >= 1):
+            raise InputError(f"SyntheticParams: n_frames must be ≥ 1, got {self.n_frames}.",
+                             param=self.param_of("n_frames"))
         self.n_frames = int(self.n_frames)
         if not float(self.fps) > 0:
             raise InputError(f"SyntheticParams: fps must be > 0 frames/s, got {self.fps}.", param="fps")
@@ -205,21 +210,28 @@ class SyntheticParams(Params):
                              param="pixel_size_um")
         if not 0 < float(self.max_frequency_cyc_per_px) < 0.5:
             raise InputError("SyntheticParams: max_frequency_cyc_per_px must be in (0, 0.5) cycles/px "
-                             f"(below Nyquist), got {self.max_frequency_cyc_per_px}.")
-        if int(self.texture_oversample) < 1:
-            raise InputError("SyntheticParams: texture_oversample must be an integer ≥ 1.")
+                             f"(below Nyquist), got {self.max_frequency_cyc_per_px}.",
+                             param=self.param_of("max_frequency_cyc_per_px"))
+        if not (np.isfinite(float(self.texture_oversample)) and int(self.texture_oversample) >= 1):
+            raise InputError("SyntheticParams: texture_oversample must be an integer ≥ 1.",
+                             param=self.param_of("texture_oversample"))
         self.texture_oversample = int(self.texture_oversample)
-        if self.speckle_anisotropy < 1:
-            raise InputError("SyntheticParams: speckle_anisotropy must be ≥ 1.")
+        if not self.speckle_anisotropy >= 1:
+            raise InputError("SyntheticParams: speckle_anisotropy must be ≥ 1.",
+                             param=self.param_of("speckle_anisotropy"))
         for name in ("psf_sigma_px", "flicker_sigma", "noise_sigma", "photons_full_scale"):
-            if float(getattr(self, name)) < 0:
-                raise InputError(f"SyntheticParams: {name} must be ≥ 0.")
+            if not float(getattr(self, name)) >= 0:
+                raise InputError(f"SyntheticParams: {name} must be ≥ 0.", param=self.param_of(name))
         if self.dtype not in PIXEL_DTYPES:
-            raise InputError(f"SyntheticParams: dtype must be one of {sorted(PIXEL_DTYPES)}, got {self.dtype!r}.")
+            raise InputError(f"SyntheticParams: dtype must be one of {sorted(PIXEL_DTYPES)}, got {self.dtype!r}.",
+                             param=self.param_of("dtype"))
         if np.allclose(self.pillar_left_yx, self.pillar_right_yx):
-            raise InputError("SyntheticParams: the two pillar centres coincide.")
+            raise InputError("SyntheticParams: the two pillar centres coincide.",
+                             param=(self.param_of("pillar_left_yx"), self.param_of("pillar_right_yx")))
         if self.pillar_gap_px <= 2 * self.pillar_radius_px:
-            raise InputError("SyntheticParams: the pillars overlap; move them apart or shrink pillar_radius_px.")
+            raise InputError("SyntheticParams: the pillars overlap; move them apart or shrink pillar_radius_px.",
+                             param=(self.param_of("pillar_left_yx"), self.param_of("pillar_right_yx"),
+                                    self.param_of("pillar_radius_px")))
 
     # -- geometry --------------------------------------------------------------------
     @property
