@@ -75,3 +75,65 @@ def test_bad_files(tmp_path):
 def test_duplicate_particle_ids_rejected():
     with pytest.raises(InputError, match="unique"):
         Session().set_particles([[1, 2], [3, 4]], track_id=[1, 1])
+
+
+def test_model_is_model_params_and_round_trips_complete(tmp_path):
+    from napari_eht_vp.core.model import ModelParams
+
+    s = _session(tmp_path)
+    assert isinstance(s.model, ModelParams) and s.model.E_kPa == 9.0
+    assert s.model.effects == {"activation_delay": {"slowness_ms_per_mm": 2.0}}
+    d = json.loads(s.save(tmp_path / "session.json").read_text())
+    assert d["model"] == s.model.to_dict()  # written complete
+    assert d["model"]["thickness_um"] == ModelParams().thickness_um and d["model"]["E_kPa"] == 9.0
+    s2 = Session.load(tmp_path / "session.json")
+    assert isinstance(s2.model, ModelParams) and s2.model == s.model
+    assert Session().model is None and Session(model=s.model).model is s.model
+
+
+def test_old_session_with_a_partial_model_dict_still_loads(tmp_path):
+    """Session files written before ``model`` was typed stored any JSON object "as is"."""
+    from napari_eht_vp.core.model import ModelParams
+    from napari_eht_vp.core.twitch import HillTwitch
+
+    old = {"format": "napari-eht-vp session", "version": 2, "video": None, "fps": 30.0,
+           "model": {"E_kPa": 7.5, "twitch": {"peak_kPa": 3.0, "rate_hz": 1.2},
+                     "effects": {"pillar_asymmetry": {"stiffness_ratio_right_left": 1.5}}}}
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    s = Session.load(tmp_path / "old.json")
+    m = s.model
+    assert isinstance(m, ModelParams) and isinstance(m.twitch, HillTwitch)
+    assert m.E_kPa == 7.5 and m.twitch.peak_kPa == 3.0 and m.twitch.rate_hz == 1.2
+    assert m.twitch.decay_s == HillTwitch().decay_s  # the fields not given take their defaults
+    assert m.thickness_um == ModelParams().thickness_um and m.integrator == "implicit"
+    assert m.effects["pillar_asymmetry"]["stiffness_ratio_right_left"] == 1.5
+    # a version-1 file (no format key) too
+    (tmp_path / "v1.json").write_text(json.dumps({"version": 1, "model": {"gamma_uN_s_per_um": 0.02}}))
+    assert Session.load(tmp_path / "v1.json").model == ModelParams(gamma_uN_s_per_um=0.02)
+    # and the re-saved file holds the complete model
+    d = json.loads(s.save(tmp_path / "new.json").read_text())
+    assert d["model"] == m.to_dict() and "decay_s" in d["model"]["twitch"]
+
+
+def test_bad_model_entries_are_refused_with_the_parameter(tmp_path):
+    for model, word, param in (({"E_kPa": -2.0}, "E_kPa", "model.E_kPa"),
+                               ({"stiffness": 3.0}, "stiffness", "model.stiffness"),
+                               ([1, 2], "JSON object", "model")):
+        (tmp_path / "m.json").write_text(json.dumps({"version": 2, "model": model}))
+        with pytest.raises(InputError, match=word) as e:
+            Session.load(tmp_path / "m.json")
+        assert e.value.param == param and "m.json" in str(e.value)
+
+
+def test_model_params_takes_the_pillar_stiffness_from_pillars():
+    from napari_eht_vp.core.model import ModelParams
+
+    assert Session().model_params() == ModelParams()
+    s = Session(model={"E_kPa": 9.0, "pillar_k_uN_per_um": 5.0},
+                pillars=PillarParams(stiffness_uN_per_um=1.7, stiffness_right_uN_per_um=2.0))
+    mp = s.model_params()
+    assert (mp.E_kPa, mp.pillar_k_uN_per_um, mp.pillar_k_right_uN_per_um) == (9.0, 1.7, 2.0)
+    assert s.model.pillar_k_uN_per_um == 5.0  # the stored model is not changed
+    mp = Session(model={"pillar_k_right_uN_per_um": 3.0}, pillars=PillarParams(stiffness_uN_per_um=1.7)).model_params()
+    assert (mp.pillar_k_uN_per_um, mp.pillar_k_right) == (1.7, 1.7)  # pillars: the left value for both
+    assert Session(model={"pillar_k_uN_per_um": 5.0}).model_params().pillar_k_uN_per_um == 5.0  # no pillar data

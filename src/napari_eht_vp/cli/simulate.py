@@ -3,8 +3,9 @@
 The network comes either from a session file (the VP rest positions after edits and the
 pillar points; the same network ``eht-vp fit`` would build from the tracked run) or from a
 rectangular ``--rows × --cols`` grid over a ``--length-um × --width-um`` strip. The model
-parameters are the defaults, updated by the session's ``model`` entry, then by ``--params``
-(a JSON file with any :class:`ModelParams` fields, effects included). The output folder has the
+parameters are the session's ``model`` (:meth:`Session.model_params`: the defaults when it has
+none, the pillar stiffness from its ``pillars``), updated by ``--params`` (a JSON file with any
+:class:`ModelParams` fields, effects included). The output folder has the
 same layout as ``eht-vp track`` (tracks.csv, force.csv, summary.json), so simulated and measured
 runs can be compared and fitted directly.
 """
@@ -69,52 +70,30 @@ def _read_json(path, what: str) -> dict:
     return data
 
 
-def _network_from_session(sess: dict, path: Path, pixel_size_um: float):
-    """Network (µm) from a session dict: particles (or the grid from roi + grid) and pillar points."""
+def _network_from_session(sess, path: Path, pixel_size_um: float):
+    """Network (µm) from a :class:`Session`: its particles (or the grid from roi + grid) and pillar points."""
     from ..core.model import Network
 
-    pillars = sess.get("pillars") or {}
-    if not pillars.get("left") or not pillars.get("right"):
-        raise InputError(f"{path}: the session has no pillar points ('pillars': {{left, right}}); mark both pillars.")
-    left = np.asarray(pillars["left"], float).reshape(-1, 2).mean(axis=0)
-    right = np.asarray(pillars["right"], float).reshape(-1, 2).mean(axis=0)
-    parts = sess.get("particles")
-    if parts:
-        pos = np.asarray(parts["positions_px"], float).reshape(-1, 2)
-        n = pos.shape[0]
-        tid = np.asarray(parts.get("track_id", np.arange(n)), int)
-        row = np.asarray(parts.get("row", np.full(n, -1)), int)
-        col = np.asarray(parts.get("col", np.full(n, -1)), int)
-        grid_desc = {"source": "session particles", "n": int(n)}
-    elif sess.get("roi"):
-        try:
-            from ..core.particles import GridParams, make_grid
-        except ImportError as exc:  # pragma: no cover
-            raise InputError(f"{path}: the session has no particles and the grid builder is unavailable ({exc}).") from exc
-        gp = GridParams.from_dict(sess.get("grid") or {})
-        g = make_grid(np.asarray(sess["roi"], float), (left, right), gp, pixel_size_um=pixel_size_um)
-        pos, tid, row, col = g.positions_px, g.track_id, g.row, g.col
-        grid_desc = {"source": "session roi + grid", **gp.to_dict()}
+    pil = sess.pillars
+    if not pil.left or not pil.right:
+        raise InputError(f"{path}: the session has no pillar points ('pillars': {{left, right}}); mark both pillars.",
+                         param="pillars")
+    left = np.asarray(pil.left, float).reshape(-1, 2).mean(axis=0)
+    right = np.asarray(pil.right, float).reshape(-1, 2).mean(axis=0)
+    if sess.particles is not None:
+        g = sess.particles
+        grid_desc = {"source": "session particles", "n": int(g.positions_px.shape[0])}
+    elif sess.roi:
+        from ..core.particles import make_grid
+
+        g = make_grid(np.asarray(sess.roi, float), (left, right), sess.grid, pixel_size_um=pixel_size_um)
+        grid_desc = {"source": "session roi + grid", **sess.grid.to_dict()}
     else:
-        raise InputError(f"{path}: the session has neither particles nor an ROI; place the VP grid first.")
-    net = Network.from_grid(pos * pixel_size_um, row, col, pillar_left_um=left * pixel_size_um,
-                            pillar_right_um=right * pixel_size_um, node_id=tid)
+        raise InputError(f"{path}: the session has neither particles nor an ROI; place the VP grid first.",
+                         param="roi")
+    net = Network.from_grid(g.positions_px * pixel_size_um, g.row, g.col, pillar_left_um=left * pixel_size_um,
+                            pillar_right_um=right * pixel_size_um, node_id=g.track_id)
     return net, grid_desc
-
-
-def _model_dict(base: dict, session: dict | None, params_file: dict | None) -> dict:
-    d = dict(base)
-    if session:
-        pil = session.get("pillars") or {}
-        if pil.get("stiffness_uN_per_um"):
-            d["pillar_k_uN_per_um"] = float(pil["stiffness_uN_per_um"])
-        if pil.get("stiffness_right_uN_per_um"):
-            d["pillar_k_right_uN_per_um"] = float(pil["stiffness_right_uN_per_um"])
-        if isinstance(session.get("model"), dict):
-            d.update(session["model"])
-    if params_file:
-        d.update(params_file)
-    return d
 
 
 def run(args) -> int:
@@ -122,21 +101,25 @@ def run(args) -> int:
     from ..core.model import ModelParams, Network, simulate
     from ..core.rundir import make_summary, write_run
 
+    from ..core.session import Session
+
     sess = None
     if args.session:
         if any(v is not None for v in (args.rows, args.cols, args.length_um, args.width_um)):
             raise InputError("simulate: give either --session or --rows/--cols/--length-um/--width-um, not both.")
-        sess = _read_json(args.session, "session file")
+        sess = Session.load(args.session)
     elif None in (args.rows, args.cols, args.length_um, args.width_um):
         raise InputError("simulate: give --session S.json, or all of --rows, --cols, --length-um and --width-um.")
-    fps = args.fps or (sess or {}).get("fps") or DEFAULT_FPS
-    px = args.pixel_size or (sess or {}).get("pixel_size_um") or DEFAULT_PIXEL_SIZE_UM
+    fps = args.fps or (sess.fps if sess else None) or DEFAULT_FPS
+    px = args.pixel_size or (sess.pixel_size_um if sess else None) or DEFAULT_PIXEL_SIZE_UM
     fps, px = float(fps), float(px)
     if not (fps > 0 and px > 0 and args.duration_s > 0):
         raise InputError("simulate: --fps, --pixel-size and --duration-s must be > 0.")
 
     params_file = _read_json(args.params, "parameter file") if args.params else None
-    mp = ModelParams.from_dict(_model_dict({}, sess, params_file))
+    mp = sess.model_params() if sess is not None else ModelParams()
+    if params_file:
+        mp = ModelParams.from_dict({**mp.to_dict(), **params_file})
     if args.active_tension != "twitch":
         try:
             mp = mp.replace(twitch=tension_source(

@@ -20,13 +20,18 @@ Format (``version`` 2)::
                   "method": "auto", "radius_px": 8.0},
       "flow": {"method": "tvl1", "mode": "reference", "reference_frame": null, ...},
       "beats": {"prominence": null, ...},
-      "model": null | {...}                 # model parameters, owned by core/model (stored as is)
+      "model": null | {"E_kPa": 10.0, ...}  # ModelParams.to_dict() (null: the defaults)
     }
 
 ``particles`` holds the VP positions at rest after manual edits (moved/added/removed
 particles) as a :class:`~.particles.ParticleGrid` (``ParticleGrid.to_dict``; files with only
 positions, ids, rows and columns are read too); when null the grid is generated from ``roi``
 and ``grid``. Saving is atomic.
+
+``model`` is a :class:`~.model.params.ModelParams` (validated when the session is made or
+loaded; written complete). Files from before it was typed (any version) may hold only some of
+its fields, e.g. ``{"E_kPa": 9.0}``: the others take their defaults. The pillar stiffness has
+one home, ``pillars``: :meth:`Session.model_params` gives the model with it filled in.
 
 Paths: a relative ``video`` given to the session is relative to the *working directory*;
 :meth:`Session.save` stores it absolute plus relative to the session file, so
@@ -52,6 +57,7 @@ from .params import Params
 from .particles import GridParams, ParticleGrid
 from .pillars import PillarParams
 from .atomic import atomic_write_text
+from .model.params import ModelParams
 
 __all__ = ["Session", "SESSION_VERSION", "SESSION_FORMAT"]
 
@@ -76,7 +82,7 @@ class Session(Params):
     pillars: PillarParams = dataclasses.field(default_factory=PillarParams)
     flow: FlowParams = dataclasses.field(default_factory=FlowParams)
     beats: BeatParams = dataclasses.field(default_factory=BeatParams)
-    model: dict | None = None
+    model: ModelParams | None = None
     version: int = SESSION_VERSION
     format: str = SESSION_FORMAT
 
@@ -88,7 +94,8 @@ class Session(Params):
             elif isinstance(v, dict):
                 setattr(self, name, cls.from_dict(v))
             elif not isinstance(v, cls):
-                raise InputError(f"Session.{name} must be a {cls.__name__} or a dict, got {type(v).__name__}.")
+                raise InputError(f"Session.{name} must be a {cls.__name__} or a dict, got {type(v).__name__}.",
+                                 param=name)
         if self.roi is not None:
             self.roi = np.asarray(self.roi, float).tolist()
         if self.particles is not None:
@@ -97,8 +104,18 @@ class Session(Params):
             v = getattr(self, name)
             if v is not None and not (isinstance(v, (int, float)) and v > 0):
                 raise InputError(f"Session.{name} must be a positive number or null, got {v!r}.", param=name)
-        if self.model is not None and not isinstance(self.model, dict):
-            raise InputError("Session.model must be a JSON object (dict) or null.")
+        if self.model is not None:
+            self.model = _model_from(self.model)
+
+    def model_params(self) -> ModelParams:
+        """The model of this session (:class:`ModelParams`; the defaults when ``model`` is None)
+        with the pillar stiffness of ``pillars`` (µN/µm; given, or from the pillar geometry)
+        where it is known."""
+        mp = self.model if self.model is not None else ModelParams()
+        k = self.pillars.stiffness()  # the given stiffness, else from the geometry; None if unknown
+        if k is None:
+            return mp
+        return mp.replace(pillar_k_uN_per_um=k[0], pillar_k_right_uN_per_um=None if k[1] == k[0] else k[1])
 
     def set_particles(self, positions_px, track_id=None, row=None, col=None) -> "Session":
         """Store VP rest positions (N, 2) px with their ids and grid indices (−1: off-grid), or
@@ -158,11 +175,25 @@ class Session(Params):
         try:
             s = cls.from_dict(d)
         except InputError as exc:
-            raise InputError(f"{path}: {exc}") from exc
+            raise InputError(f"{path}: {exc}", param=exc.param) from exc
         except (TypeError, ValueError) as exc:
             raise InputError(f"{path}: malformed session ({exc}).") from exc
         s.video = _resolve_video(path, s.video, rel)
         return s
+
+
+def _model_from(value) -> ModelParams:
+    """``Session.model`` as a :class:`ModelParams`: one as is, or a JSON object of its fields (older
+    files may give only some; the others take their defaults)."""
+    if isinstance(value, ModelParams):
+        return value
+    if not isinstance(value, dict):
+        raise InputError(f"Session.model must be ModelParams, a JSON object of its fields or null, "
+                         f"got {type(value).__name__}.", param="model")
+    try:
+        return ModelParams.from_dict(value)
+    except InputError as exc:
+        raise InputError(f"Session.model: {exc}", param=exc.param or "model") from exc
 
 
 def _resolve_video(session_path: Path, video: str | None, relative: str | None) -> str | None:

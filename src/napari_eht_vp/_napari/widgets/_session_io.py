@@ -13,7 +13,6 @@ import numpy as np
 def state_to_session(state: dict):
     """A ``Session`` from the Setup widget's :meth:`state` dict (``flow``/``model``/``beats``
     optional: the Track and Model widgets add theirs)."""
-    from ...core.params import Params
     from ...core.pillars import PillarParams
     from ...core.session import Session
 
@@ -29,8 +28,7 @@ def state_to_session(state: dict):
     )
     for name in ("flow", "beats", "model"):
         if state.get(name) is not None:
-            v = state[name]
-            kwargs[name] = v.to_dict() if (name == "model" and isinstance(v, Params)) else v
+            kwargs[name] = state[name]  # Params objects or their dicts (Session validates both)
     session = Session(**kwargs)
     parts = state.get("particles")
     if parts is not None:
