@@ -71,3 +71,13 @@ def test_copy_on_write_and_plain_arrays_are_left_alone(tmp_path):
     ro = np.memmap(path, dtype=np.uint16, mode="r", shape=data.shape)
     assert release_pages(ro[1]) and release_pages(ro[:, 3])  # a frame; a strided view
     np.testing.assert_array_equal(ro[1], data[1])
+
+
+def test_read_frame_crops_subsamples_and_keeps_the_type_on_request():
+    data = np.arange(4 * 9 * 11, dtype=np.uint16).reshape(4, 9, 11)
+    a = read_frame(data, 2, (1, 8, 2, 10), dtype=np.float64, step=3)
+    np.testing.assert_array_equal(a, data[2, 1:8:3, 2:10:3].astype(np.float64))
+    assert a.dtype == np.float64 and a.flags.c_contiguous
+    np.testing.assert_array_equal(read_frame(data, 1, step=2), data[1, ::2, ::2])
+    b = read_frame(data, 3, dtype=None)  # the recording's own type
+    assert b.dtype == np.uint16 and np.array_equal(b, data[3])

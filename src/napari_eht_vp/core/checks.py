@@ -29,7 +29,7 @@ import warnings
 import numpy as np
 
 from .errors import DataWarning, InputError
-from .frames import release_pages
+from .frames import as_frames, read_frame
 
 __all__ = [
     "FrameCheck", "check_frames", "CleanFrames", "interpolate_bad", "noise_sigma", "gate_beats",
@@ -113,15 +113,13 @@ def check_frames(frames, bbox=None, max_pixels: int = 16384) -> FrameCheck:
     ``bbox`` (y0, y1, x0, x1) px restricts the statistics (default: the whole frame).
     Raises :class:`InputError` when no frame has contrast.
     """
-    T = int(frames.shape[0])
-    y0, y1, x0, x1 = bbox if bbox is not None else (0, int(frames.shape[1]), 0, int(frames.shape[2]))
+    frames, (T, Y, X) = as_frames(frames)
+    y0, y1, x0, x1 = bbox if bbox is not None else (0, Y, 0, X)
     step = max(1, int(math.ceil(math.sqrt((y1 - y0) * (x1 - x0) / max_pixels))))
     mean, std, diff = np.zeros(T), np.zeros(T), np.full(T, np.inf)
     prev = None
     for t in range(T):
-        f = frames[t]
-        a = np.asarray(f[y0:y1:step, x0:x1:step], np.float64)
-        release_pages(f)  # a frame of a read-only memory map: not kept resident (core.frames)
+        a = read_frame(frames, t, (y0, y1, x0, x1), dtype=np.float64, step=step)
         mean[t], std[t] = float(a.mean()), float(a.std())
         if prev is not None:
             diff[t] = float(np.abs(a - prev).mean())

@@ -56,16 +56,18 @@ def frame_shape(frames) -> tuple[int, int]:
     return tuple(int(s) for s in np.asarray(frames[0]).shape[:2])
 
 
-def read_frame(frames, t: int, bbox=None, *, dtype=np.float32, check_finite: bool = False) -> np.ndarray:
+def read_frame(frames, t: int, bbox=None, *, dtype=np.float32, step: int = 1,
+               check_finite: bool = False) -> np.ndarray:
     """Frame ``t`` (cropped to the half-open ``bbox`` = (y0, y1, x0, x1) px if given) as a
-    C-contiguous array of ``dtype``.
+    C-contiguous array of ``dtype`` (None: the recording's own type).
 
+    ``step``: keep every ``step``-th pixel along y and x of the crop (statistics on a subsample).
     ``check_finite``: raise :class:`InputError` naming the frame when it holds NaN/inf.
     """
     full = f = frames[int(t)]
-    if bbox is not None:
-        y0, y1, x0, x1 = bbox
-        f = f[y0:y1, x0:x1]
+    if bbox is not None or step != 1:
+        y0, y1, x0, x1 = bbox if bbox is not None else (None, None, None, None)
+        f = f[y0:y1:step, x0:x1:step]
     a = np.ascontiguousarray(np.asarray(f, dtype=dtype))
     if isinstance(full, np.memmap):
         release_pages(full)

@@ -23,6 +23,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from .errors import InputError
+from .frames import read_frame
 from .params import Params
 
 __all__ = ["MovieParams", "overlay_frames", "write_overlay_movie", "MovieInputs", "movie_inputs"]
@@ -179,7 +180,7 @@ def overlay_frames(inputs: MovieInputs, params: MovieParams | None = None) -> It
     start, stop = (0, T) if p.frames is None else (int(p.frames[0]), int(p.frames[1]))
     if not 0 <= start < stop <= T:
         raise InputError(f"movie frame range {p.frames} must lie within 0..{T}.")
-    ref = np.asarray(frames[tr.reference_frame], float)
+    ref = read_frame(frames, tr.reference_frame, dtype=np.float64)
     shape = ref.shape[:2]
     y0, y1, x0, x1 = _crop_box(inputs, shape, p)
     lo, hi = np.percentile(ref[y0:y1, x0:x1], [1, 99.5])
@@ -201,7 +202,7 @@ def overlay_frames(inputs: MovieInputs, params: MovieParams | None = None) -> It
     bar_px = bar_um / px_um * scale
     fs = max(0.55, 0.5 * H / 480)
     for t in range(start, stop):
-        img = _stretch(np.asarray(frames[t])[y0:y1, x0:x1], lo, hi)
+        img = _stretch(read_frame(frames, t, (y0, y1, x0, x1)), lo, hi)
         img = cv2.resize(img, (W, H), interpolation=cv2.INTER_LINEAR)
         img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
         if inputs.pillars_px is not None:

@@ -41,6 +41,7 @@ from .checks import (DOUBTFUL_MAJORITY, MIN_BEAT_SNR, MOTION_FLOOR_PX, CleanFram
                      warn)
 from .errors import InputError
 from .flow import FlowParams
+from .frames import read_frame
 from .geometry import principal_axis as roi_axis
 from .outdir import check_output_folder
 from .particles import GridParams, ParticleGrid, check_grid, make_grid
@@ -310,7 +311,7 @@ def _inputs(video, session, *, pillars, grid, fps, pixel_size_um, flow, beats, p
     if auto_pillars:
         from .pillar_tops import detect_pillar_tops
 
-        img = np.asarray(v.data[0], np.float64)
+        img = read_frame(v.data, 0, dtype=np.float64)
         left, right = detect_pillar_tops(img, roi=roi if roi is not None else s.roi,
                                          max_radius_px=s.pillars.max_radius_px if s.pillars else None)
         st.detected = {"left": left.to_dict(), "right": right.to_dict()}
@@ -337,7 +338,7 @@ def _frames(st: _TrackState) -> None:
 def _discs(st: _TrackState) -> None:
     """The disc tracked on each pillar top (fitted from the given points on a good frame)."""
     if st.have_pillars:
-        st.discs = resolve_discs(st.frames[int(st.check.good[0])], st.s.pillars)
+        st.discs = resolve_discs(read_frame(st.frames, int(st.check.good[0]), dtype=None), st.s.pillars)
 
 
 def _geometry(st: _TrackState, *, roi, auto_roi, particles) -> None:
@@ -659,8 +660,8 @@ def _write(st: _TrackState, out_dir, summary: dict, figures: bool = True) -> Pat
     def extra(folder: Path) -> None:
         if st.ptracks is not None:
             st.ptracks.to_csv(folder / "pillars.csv")
-        write_track_outputs(folder, st.tracks, st.force, st.ptracks, st.beat_results, summary, st.frames[st.ref],
-                            figures=figures)
+        write_track_outputs(folder, st.tracks, st.force, st.ptracks, st.beat_results, summary,
+                            read_frame(st.frames, st.ref, dtype=None), figures=figures)
         st.s.save(folder / "session.json", folder=out_dir)
         write_json(folder / "summary.json", summary)  # for summary.xlsx (written again by write_run)
         write_summary_xlsx(folder)  # when openpyxl is installed (core/excel.py)
