@@ -458,8 +458,9 @@ def test_frames_are_band_limited():
     smooth = high_fraction(generate(p).frames[0].astype(float))
     from napari_eht_vp.core.synthetic import AliasingWarning
 
-    with pytest.warns(AliasingWarning):
+    with pytest.warns(AliasingWarning) as rec:
         sharp_p = p.replace(edge_softness_px=0.5)
+    assert {w.message.param for w in rec if w.category is AliasingWarning} == {"synthetic.edge_softness_px"}
     sharp = high_fraction(generate(sharp_p).frames[0].astype(float))
     print(f"power above 0.4 cycles/px: {smooth:.2e} (sharp edges: {sharp:.2e})")
     assert smooth < 1e-6 < 1e-4 < sharp

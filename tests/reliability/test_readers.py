@@ -66,9 +66,10 @@ def test_partial_tiff_reports_readable_frames(tmp_path, kw):
 def test_imagej_stack_without_axes_with_interval_is_time(tmp_path):
     fr = _frames(T=12)
     tifffile.imwrite(tmp_path / "ij.tif", fr, imagej=True, metadata={"finterval": 0.05})  # tifffile: CYX
-    with pytest.warns(TimeAxisWarning, match="reading them as a time series"):
+    with pytest.warns(TimeAxisWarning, match="reading them as a time series") as rec:
         v = read_video(tmp_path / "ij.tif")
     assert v.shape == (12, 32, 40) and v.fps == pytest.approx(20.0)
+    assert [w.message.param for w in rec if w.category is TimeAxisWarning] == ["time_axis"]  # CLI: --time-axis
     np.testing.assert_array_equal(np.asarray(v.data[7]), fr[7])
 
 

@@ -192,10 +192,10 @@ class SyntheticParams(Params):
                 raise InputError(f"SyntheticParams: {name} must be > 0 px, got {v}.", param=self.param_of(name))
             setattr(self, name, v)
         if self.edge_softness_px < 1.0:
-            warnings.warn(
+            warnings.warn(AliasingWarning(
                 f"SyntheticParams: edge_softness_px = {self.edge_softness_px} px < 1 px makes edges alias "
                 "(power near Nyquist); sub-pixel ground-truth comparisons will be biased. Use ≥ 1.5 px.",
-                AliasingWarning, stacklevel=3)
+                param=self.param_of("edge_softness_px")), stacklevel=3)
         if self.pillar_ring_px >= self.pillar_radius_px:
             raise InputError("SyntheticParams: pillar_ring_px must be smaller than pillar_radius_px.",
                              param=self.param_of("pillar_ring_px"))

@@ -314,9 +314,10 @@ def _read_tiff_open(path: Path, tif, channel, z, time_axis=None, log=None) -> Vi
     if t_axis == "C" and time_axis != "C":
         interval = fps is not None
         if n_t > 4 and interval:
-            warnings.warn(f"{path}: the file labels its {n_t} planes as channels (axes {axes}) but carries a frame "
-                          f"interval ({fps:g} frames/s): reading them as a time series. Give time_axis='C' to "
-                          "confirm (or export the stack with axes TYX).", TimeAxisWarning, stacklevel=4)
+            warnings.warn(TimeAxisWarning(
+                f"{path}: the file labels its {n_t} planes as channels (axes {axes}) but carries a frame "
+                f"interval ({fps:g} frames/s): reading them as a time series. Give time_axis='C' to "
+                "confirm (or export the stack with axes TYX).", param="time_axis"), stacklevel=4)
             md["time_axis_guessed"] = True
         else:
             raise VideoReadError(path, f"the only non-image axis is a channel axis with {n_t} planes (axes {axes}) "
