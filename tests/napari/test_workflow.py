@@ -339,3 +339,28 @@ def test_sample_data_contribution(make_napari_viewer):
     np.testing.assert_allclose(img.scale, (1, 4.0, 4.0))
     assert L.eht_meta(img.metadata)["fps"] == 100.0
     assert L.role_of(viewer.layers["pillars"]) == "pillars"
+
+
+def test_params_validation_errors_point_at_their_field(make_napari_viewer):
+    """A Params error's ``param`` ("model.twitch.rise_s", "pillars.radius_px") names the form field
+    of the same value (issue 11 point 5: the GUI maps param to a field)."""
+    from napari_eht_vp._napari.widgets._messages import gui_message
+    from napari_eht_vp._napari.widgets.workflow import WorkflowDock
+    from napari_eht_vp.core.beats import BeatParams
+    from napari_eht_vp.core.errors import InputError
+    from napari_eht_vp.core.flow import TVL1Params
+    from napari_eht_vp.core.model import ModelParams
+    from napari_eht_vp.core.pillars import PillarParams
+    from napari_eht_vp.core.twitch import HillTwitch
+
+    dock = WorkflowDock(make_napari_viewer())
+    fields = dock.model.runner.fields
+    for make, where in ((lambda: ModelParams(E_kPa=-1.0), "3. Model"),
+                        (lambda: ModelParams(twitch=HillTwitch(rise_s=-1.0)), "3. Model"),
+                        (lambda: PillarParams(radius_px=0.2).validate(), "1. Setup ▸ Pillars"),
+                        (lambda: TVL1Params(tau=0.5), "2. Track"),
+                        (lambda: BeatParams(irregular_fraction=20.0), "2. Track ▸ Beat detection settings")):
+        with pytest.raises(InputError) as e:
+            make()
+        label = fields[e.value.param]  # the form has a field of that name
+        assert label.endswith(f"in {where}") and gui_message(e.value, fields).endswith(f"set {label}.")
