@@ -107,11 +107,9 @@ class PillarParams(Params):
         around each point (:func:`core.pillar_tops.fit_pillar_top`). The disc then stays on
         the rigid pillar top: what lies near or outside its edge (tissue wrapped around or
         lying over the rim, the out-of-focus pillar body, which bends less than the top) does
-        not follow the top and biases the estimate low — by 8–14 % on the real example movie
-        with a disc past the edge (docs/tracking.md).
-    edge_fraction : see ``radius_px`` (default 0.75: on the real example movie the force is
-        the same within ±1 % for discs of 0.4–0.78 × the edge radius and falls by 4 % at
-        0.84 and 7 % at 0.9; docs/reliability.md).
+        not follow the top and biases the estimate low (measured in docs/tracking.md).
+    edge_fraction : see ``radius_px``; keep it below about 0.8 so the disc stays on the rigid
+        top (why 0.75: docs/reliability.md).
     max_radius_px : largest pillar radius considered by the automatic search (px).
     """
 

@@ -82,12 +82,12 @@ def write_tiff(path, frames, fps: float | None = None, pixel_size_um: float | No
     kwargs: dict = {}
     if fps is not None:
         if not fps > 0:
-            raise InputError(f"write_tiff: fps must be > 0, got {fps}.")
+            raise InputError(f"write_tiff: fps must be > 0, got {fps}.", param="fps")
         metadata["finterval"] = 1.0 / float(fps)
         metadata["fps"] = float(fps)
     if pixel_size_um is not None:
         if not pixel_size_um > 0:
-            raise InputError(f"write_tiff: pixel_size_um must be > 0, got {pixel_size_um}.")
+            raise InputError(f"write_tiff: pixel_size_um must be > 0, got {pixel_size_um}.", param="pixel_size_um")
         metadata["unit"] = "um"
         kwargs["resolution"] = (1.0 / float(pixel_size_um), 1.0 / float(pixel_size_um))
     with atomic_path(path) as tmp:
