@@ -180,3 +180,32 @@ def test_the_cli_points_at_the_flag_of_the_running_sub_command():
     assert cli_message(refused(lambda: MovieParams(magnify=0)), cmds["movie"]).endswith("Use --magnify.")
     assert "--" not in str(refused(lambda: MovieParams(scale=100)))  # the core message names no flag
     assert set(command_flags(cmds["simulate"])) >= {"model", "model."}
+
+
+def test_errors_about_the_roi_grid_and_pillars_name_them(tmp_path):
+    """Beyond the Params classes: the geometry a user draws or gives as a file (issue 11 point 5)."""
+    import numpy as np
+
+    from napari_eht_vp.cli import build_parser
+    from napari_eht_vp.core.inputs import read_pillars_json, read_roi_json
+    from napari_eht_vp.core.particles import GridParams, make_grid
+    from napari_eht_vp.core.pillars import pillar_stiffness_from_geometry
+    from napari_eht_vp.core.roi import as_polygon, check_roi
+
+    def param(make):
+        with pytest.raises(InputError) as e:
+            make()
+        return e.value
+
+    assert param(lambda: as_polygon([[1.0, 2.0]])).param == "roi"
+    assert param(lambda: check_roi([[500, 500], [500, 600], [600, 600]], (100, 100))).param == "roi"
+    square = np.array([[40.0, 40.0], [40.0, 50.0], [50.0, 50.0], [50.0, 40.0]])
+    e = param(lambda: make_grid(square, (0.0, 1.0), GridParams(rows=2, cols=3, inset_px=20.0), shape_yx=(100, 100)))
+    assert "roi" in e.param and "grid.inset_px" in e.param
+    assert param(lambda: pillar_stiffness_from_geometry(-1.0, 100.0, diameter_um=10.0)).param == "pillars.E_MPa"
+    (tmp_path / "roi.json").write_text("[[1, 2], [3]]")
+    (tmp_path / "p.json").write_text('{"left": [[1, 2]]}')
+    assert param(lambda: read_roi_json(tmp_path / "roi.json")).param == "roi"
+    assert param(lambda: read_pillars_json(tmp_path / "p.json")).param == "pillars"
+    track = next(a for a in build_parser()._actions if a.dest == "command").choices["track"]
+    assert cli_message(param(lambda: as_polygon([[1.0, 2.0]])), track).endswith("Use --roi / --auto-roi.")

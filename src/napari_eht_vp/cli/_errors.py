@@ -78,6 +78,7 @@ PARAMS_WITHOUT_FLAG: dict[str, str] = {
     "multistart": "solver setting (multi-start base fit): set in Python (FitOptions) or the GUI",
     "start_nfev": "solver setting (evaluations per start): set in Python (FitOptions) or the GUI",
     "n_joint": "search setting (candidates refitted in pairs): set in Python (DiagnoseOptions) or the GUI",
+    "particles": "the edited virtual particles: the session file or the GUI's 1. Setup",
     "alpha": "diagnosis setting (significance level): set in Python (DiagnoseOptions) or the GUI",
     "min_z": "diagnosis setting (smallest score z): set in Python (DiagnoseOptions) or the GUI",
     "min_explained": "diagnosis setting (share of the residual explained): set in Python (DiagnoseOptions) or the GUI",

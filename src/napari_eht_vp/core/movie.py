@@ -179,7 +179,8 @@ def overlay_frames(inputs: MovieInputs, params: MovieParams | None = None) -> It
     T = tr.n_frames
     start, stop = (0, T) if p.frames is None else (int(p.frames[0]), int(p.frames[1]))
     if not 0 <= start < stop <= T:
-        raise InputError(f"movie frame range {p.frames} must lie within 0..{T}.")
+        raise InputError(f"movie frame range {p.frames} must lie within 0..{T}.",
+                         param=MovieParams.param_of("frames"))
     ref = read_frame(frames, tr.reference_frame, dtype=np.float64)
     shape = ref.shape[:2]
     y0, y1, x0, x1 = _crop_box(inputs, shape, p)
@@ -247,7 +248,8 @@ def write_overlay_movie(run, out_path, video=None, params: MovieParams | None = 
     out = Path(out_path)
     codec = _CODECS.get(out.suffix.lower())
     if codec is None:
-        raise InputError(f"{out}: unknown movie format {out.suffix!r}; use one of {sorted(_CODECS)} (e.g. F.mp4).")
+        raise InputError(f"{out}: unknown movie format {out.suffix!r}; use one of {sorted(_CODECS)} (e.g. F.mp4).",
+                         param="out_path")
     inp = movie_inputs(run, video)
     tr = inp.tracks
     fps = float(p.fps or tr.fps)

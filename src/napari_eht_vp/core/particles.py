@@ -346,7 +346,7 @@ def check_grid(grid: "ParticleGrid", what: str = "The VP grid") -> GridGeometry:
     geo = grid_geometry(grid.positions_px, grid.row, grid.col, grid.axis_yx)
     probs = geo.problems()
     if probs:
-        raise InputError(f"{what} has degenerate columns: " + "; ".join(probs) + ". " + GRID_FIX)
+        raise InputError(f"{what} has degenerate columns: " + "; ".join(probs) + ". " + GRID_FIX, param="particles")
     return geo
 
 
@@ -381,7 +381,8 @@ def make_grid(roi_polygon_yx, axis_yx, params: GridParams | None = None, *, pixe
     if inside_pix.shape[0] == 0:
         raise InputError(
             f"The ROI is too small for a grid with an inset of {inset:g} px from its edge "
-            f"(largest inscribed distance {dist.max():.1f} px); draw a larger ROI or reduce the inset."
+            f"(largest inscribed distance {dist.max():.1f} px); draw a larger ROI or reduce the inset.",
+            param=("roi", "grid.inset_px")
         )
     s_pix = inside_pix @ axis
     q_pix = inside_pix @ perp
@@ -395,7 +396,8 @@ def make_grid(roi_polygon_yx, axis_yx, params: GridParams | None = None, *, pixe
                                          needed_by="A grid spacing in µm")
         h = float(params.spacing_um) / float(pixel_size_um)
         if h < 1.0:
-            raise InputError(f"Grid spacing {params.spacing_um} µm is below one pixel ({h:.2f} px); use a larger spacing.")
+            raise InputError(f"Grid spacing {params.spacing_um} µm is below one pixel ({h:.2f} px); use a larger spacing.",
+                             param="grid.spacing_um")
         sc, qc = centre @ axis, centre @ perp
         ks = np.arange(np.floor((s_pix.min() - sc) / h), np.ceil((s_pix.max() - sc) / h) + 1)
         ls = np.arange(np.floor((q_pix.min() - qc) / h), np.ceil((q_pix.max() - qc) / h) + 1)
@@ -405,7 +407,8 @@ def make_grid(roi_polygon_yx, axis_yx, params: GridParams | None = None, *, pixe
         ok[ok] = _exact_inset(pts[ok], poly, shape_yx) >= inset
         if not ok.any():
             raise InputError(
-                f"No grid point with spacing {params.spacing_um} µm fits inside the ROI; use a smaller spacing."
+                f"No grid point with spacing {params.spacing_um} µm fits inside the ROI; use a smaller spacing.",
+                param=("grid.spacing_um", "roi")
             )
         rows_idx, cols_idx = np.nonzero(ok)
         r0, c0 = rows_idx.min(), cols_idx.min()
@@ -441,7 +444,8 @@ def make_grid(roi_polygon_yx, axis_yx, params: GridParams | None = None, *, pixe
         width = np.array([(e[1] - e[0]) if e is not None else -1.0 for e in ext])
         usable = width >= params.min_width_fraction * width.max() if rows > 1 else width >= 0
         if not usable.any():
-            raise InputError("The ROI is too small for the grid; draw a larger ROI or reduce the inset.")
+            raise InputError("The ROI is too small for the grid; draw a larger ROI or reduce the inset.",
+                             param=("roi", "grid.inset_px"))
         s_use = s_fine[usable]
         s_lo, s_hi = float(s_use.min()), float(s_use.max())
         # the distance transform is approximate (pixel centres): move the ends inwards until the
@@ -466,7 +470,7 @@ def make_grid(roi_polygon_yx, axis_yx, params: GridParams | None = None, *, pixe
             raise InputError(
                 f"The ROI is too small for {cols} columns: the usable length along the axis is "
                 f"{s_hi - s_lo:.1f} px (after a {inset:g} px inset), i.e. < 1 px between columns. "
-                "Use fewer columns, a smaller inset or a larger ROI."
+                "Use fewer columns, a smaller inset or a larger ROI.", param=("grid.cols", "roi")
             )
         s_cols = np.linspace(s_lo, s_hi, cols) if cols > 1 else np.array([0.5 * (s_lo + s_hi)])
         positions, row, col = [], [], []
@@ -486,11 +490,12 @@ def make_grid(roi_polygon_yx, axis_yx, params: GridParams | None = None, *, pixe
                 row.append(i)
                 col.append(j)
         if not positions:
-            raise InputError("The ROI is too small for the grid; draw a larger ROI or reduce the inset.")
+            raise InputError("The ROI is too small for the grid; draw a larger ROI or reduce the inset.",
+                             param=("roi", "grid.inset_px"))
         if rows > 1 and min_row_gap < 1.0:
             raise InputError(
                 f"The ROI is too narrow for {rows} rows (< 1 px between rows after a {inset:g} px inset); "
-                "use fewer rows, a smaller inset or a larger ROI."
+                "use fewer rows, a smaller inset or a larger ROI.", param=("grid.rows", "grid.inset_px", "roi")
             )
         positions = np.asarray(positions)
         row = np.asarray(row)
@@ -509,6 +514,6 @@ def make_grid(roi_polygon_yx, axis_yx, params: GridParams | None = None, *, pixe
             raise InputError(
                 f"The ROI does not leave room for a regular {n_rows} x {n_cols} grid: " + "; ".join(probs)
                 + ". Draw the ROI along the tissue edges with ends perpendicular to the pillar axis, or use "
-                "fewer columns or rows."
+                "fewer columns or rows.", param="roi"
             )
     return grid

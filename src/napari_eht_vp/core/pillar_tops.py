@@ -289,7 +289,7 @@ def fit_pillar_top(image, click_yx, *, max_radius_px: float = 80.0, min_radius_p
     if fit is None or fit[3] < 0.5 or strong < MIN_STRONG_FRACTION:
         raise InputError(f"No pillar-top edge found around the point [y={click[0]:.1f}, x={click[1]:.1f}] px: place "
                          f"it on a pillar top (radius {min_radius_px:g}–{max_radius_px:g} px), or give the disc "
-                         "radius (radius_px / a pillar mask).")
+                         "radius (radius_px / a pillar mask).", param="pillars")
     c, R, rms, inl = fit
     # refine on the half-level crossings of the rays where the outline is one clean step (rays with
     # a second step — something lying over the rim — only took part in the consensus above)
@@ -307,10 +307,11 @@ def fit_pillar_top(image, click_yx, *, max_radius_px: float = 80.0, min_radius_p
     if rms > MAX_EDGE_RMS_FRACTION * R:
         raise InputError(f"No clear circular pillar-top edge around the point [y={click[0]:.1f}, x={click[1]:.1f}] "
                          f"px (edge points scatter by {rms:.1f} px around a {R:.1f} px circle); place it on a pillar "
-                         "top, or give the disc radius (radius_px / a pillar mask).")
+                         "top, or give the disc radius (radius_px / a pillar mask).", param="pillars")
     if float(np.hypot(*(c - click))) > R:
         raise InputError(f"The point [y={click[0]:.1f}, x={click[1]:.1f}] px is not on the pillar top found next to "
-                         f"it (centre [y={c[0]:.1f}, x={c[1]:.1f}], radius {R:.1f} px); place it on the top.")
+                         f"it (centre [y={c[0]:.1f}, x={c[1]:.1f}], radius {R:.1f} px); place it on the top.",
+                         param="pillars")
     return PillarTop(center_yx=np.asarray(c, float), edge_radius_px=float(R), rms_px=float(rms), inliers=float(inl),
                      contrast=abs(float(contrast)), click_yx=click)
 
@@ -383,6 +384,6 @@ def detect_pillar_tops(image, *, roi=None, min_radius_px: float = 8.0, max_radiu
                 best, best_score = (a, b), score
     if best is None:
         raise InputError("Automatic pillar detection found no pair of similar circles far enough apart to be the two "
-                         "pillar tops; place a point on each pillar top instead.")
+                         "pillar tops; place a point on each pillar top instead.", param="pillars")
     a, b = sorted(best, key=lambda t: (t.center_yx[1], t.center_yx[0]))
     return a, b

@@ -70,23 +70,27 @@ def pillar_stiffness_from_geometry(
     (1 MPa = 1 µN/µm²). The deflection is that of the top. For a = L this is 3EI/L³.
     """
     if E_MPa is None or not E_MPa > 0:
-        raise InputError(f"Pillar Young's modulus must be > 0 MPa (got {E_MPa}); PDMS is ~1.6 MPa.")
+        raise InputError(f"Pillar Young's modulus must be > 0 MPa (got {E_MPa}); PDMS is ~1.6 MPa.",
+                         param=PillarParams.param_of("E_MPa"))
     if height_um is None or not height_um > 0:
-        raise InputError(f"Pillar height must be > 0 µm (got {height_um}).")
+        raise InputError(f"Pillar height must be > 0 µm (got {height_um}).", param=PillarParams.param_of("height_um"))
     a = float(height_um if force_location_um is None else force_location_um)
     L = float(height_um)
     if not 0 < a <= L:
-        raise InputError(f"Force location a = {a} µm must lie in (0, L = {L}] µm above the pillar base.")
+        raise InputError(f"Force location a = {a} µm must lie in (0, L = {L}] µm above the pillar base.",
+                         param=(PillarParams.param_of("force_location_um"), PillarParams.param_of("height_um")))
     if diameter_um is not None:
         if not diameter_um > 0:
-            raise InputError("Pillar diameter must be > 0 µm.")
+            raise InputError("Pillar diameter must be > 0 µm.", param=PillarParams.param_of("diameter_um"))
         inertia = np.pi * float(diameter_um) ** 4 / 64.0
     elif width_um is not None and thickness_um is not None:
         if not (width_um > 0 and thickness_um > 0):
-            raise InputError("Pillar width and thickness must be > 0 µm.")
+            raise InputError("Pillar width and thickness must be > 0 µm.",
+                             param=(PillarParams.param_of("width_um"), PillarParams.param_of("thickness_um")))
         inertia = float(width_um) * float(thickness_um) ** 3 / 12.0
     else:
-        raise InputError("Pillar geometry needs diameter_um (round) or width_um and thickness_um (rectangular).")
+        raise InputError("Pillar geometry needs diameter_um (round) or width_um and thickness_um (rectangular).",
+                         param=tuple(PillarParams.param_of(n) for n in ("diameter_um", "width_um", "thickness_um")))
     return float(6.0 * float(E_MPa) * inertia / (a * a * (3.0 * L - a)))
 
 
@@ -226,19 +230,21 @@ def pillar_points_from_mask(labels, radius_fraction: float = 0.85, shape_yx=None
     if lab.ndim == 3:
         lab = lab[0]
     if lab.ndim != 2:
-        raise InputError(f"Pillar mask: expected a 2-D label image, got shape {lab.shape}.")
+        raise InputError(f"Pillar mask: expected a 2-D label image, got shape {lab.shape}.", param="pillars")
     if shape_yx is not None and tuple(lab.shape) != tuple(shape_yx):
         raise InputError(f"Pillar mask is {lab.shape[0]} x {lab.shape[1]} px but the frames are {shape_yx[0]} x "
-                         f"{shape_yx[1]} px; draw the mask on a frame of this recording.")
+                         f"{shape_yx[1]} px; draw the mask on a frame of this recording.", param="pillars")
     out, radii = {}, []
     for side, value in (("left", 1), ("right", 2)):
         m = lab == value
         if not m.any():
-            raise InputError(f"Pillar mask has no pixel labelled {value} ({side} pillar); use 1 = left, 2 = right.")
+            raise InputError(f"Pillar mask has no pixel labelled {value} ({side} pillar); use 1 = left, 2 = right.",
+                             param="pillars")
         r_eq = float(np.sqrt(m.sum() / np.pi))
         if r_eq < MIN_MASK_RADIUS_PX:
             raise InputError(f"Pillar mask: label {value} ({side} pillar) has only {int(m.sum())} px (a disc of radius "
-                             f"{r_eq:.1f} px), too small to track; the label must cover the pillar top.")
+                             f"{r_eq:.1f} px), too small to track; the label must cover the pillar top.",
+                             param="pillars")
         cy, cx = ndi.center_of_mass(m)
         out[side] = [[float(cy), float(cx)]]
         radii.append(r_eq)
@@ -275,7 +281,8 @@ def track_patch_template(frames, center_yx, radius_px: float, reference: int, *,
                             model="translation", origin=origin, smooth_px=sigma_px, min_pixels=9,
                             max_iter=max_iter, tol_px=tol_px, max_step_px=max_disp_px)
     if not reg.usable[0]:
-        raise InputError(f"Pillar patch at {center_yx} has too few pixels inside the frame; move the point inwards.")
+        raise InputError(f"Pillar patch at {center_yx} has too few pixels inside the frame; move the point inwards.",
+                         param="pillars")
     disp = np.zeros((T, 2))
     order = order or (list(range(reference + 1, T)) + list(range(reference - 1, -1, -1)))
     prev = {reference: np.zeros(2)}
@@ -567,7 +574,7 @@ def track_pillars(frames, params: PillarParams, *, reference: int, fps: float, p
     params.validate(shape)
     T = n_frames(frames)
     if not 0 <= int(reference) < T:
-        raise InputError(f"Reference frame {reference} is outside the video (0..{T - 1}).")
+        raise InputError(f"Reference frame {reference} is outside the video (0..{T - 1}).", param="reference_frame")
     method = params.resolved_method()
     if discs is None:
         discs = resolve_discs(read_frame(frames, int(reference), dtype=np.float64), params)

@@ -102,7 +102,7 @@ def _load_video(video, fps, pixel_size_um, channel=None, z=None, time_axis=None,
     else:
         arr = np.asarray(video)
         if arr.ndim != 3:
-            raise InputError(f"Expected a (T, Y, X) frame stack, got shape {arr.shape}.")
+            raise InputError(f"Expected a (T, Y, X) frame stack, got shape {arr.shape}.", param="video")
         v = Video.from_array(arr)
     if fps is not None or pixel_size_um is not None:
         v = v.with_metadata(fps=fps, pixel_size_um=pixel_size_um)
@@ -301,7 +301,7 @@ def _inputs(video, session, *, pillars, grid, fps, pixel_size_um, flow, beats, p
     if isinstance(video, (str, Path)):
         s.video = str(Path(video).expanduser().resolve())
     if v.n_frames < 2:
-        raise InputError(f"The recording has {v.n_frames} frame(s); tracking needs at least 2.")
+        raise InputError(f"The recording has {v.n_frames} frame(s); tracking needs at least 2.", param="video")
     st = _TrackState(s=s, video_arg=video, v=v, fps=float(fps_), px=float(px), frames=v.data)
     for msg in plausible_metadata(st.fps, st.px):
         warn(msg, st.warnings)
@@ -370,7 +370,8 @@ def _geometry(st: _TrackState, *, roi, auto_roi, particles) -> None:
     vp = particles.positions_px
     bad = (vp[:, 0] < 0) | (vp[:, 0] > shape[0] - 1) | (vp[:, 1] < 0) | (vp[:, 1] > shape[1] - 1)
     if bad.any():
-        raise InputError(f"{int(bad.sum())} virtual particle(s) lie outside the {shape[0]} x {shape[1]} px frame.")
+        raise InputError(f"{int(bad.sum())} virtual particle(s) lie outside the {shape[0]} x {shape[1]} px frame.",
+                         param="particles")
     st.particles = particles
     region = st.roi_poly if st.roi_poly is not None else vp
     st.bbox = roi_bbox(np.vstack([np.asarray(region).reshape(-1, 2), vp]), shape, margin_px=s.flow.roi_margin_px)

@@ -34,18 +34,20 @@ def as_polygon(roi) -> np.ndarray:
     try:
         p = np.asarray(roi, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise InputError(f"ROI: expected a list of [y, x] vertices in px, got {roi!r}.") from exc
+        raise InputError(f"ROI: expected a list of [y, x] vertices in px, got {roi!r}.", param="roi") from exc
     if p.ndim != 2 or p.shape[1] != 2:
-        raise InputError(f"ROI: expected an array of [y, x] vertices with shape (K, 2), got shape {p.shape}.")
+        raise InputError(f"ROI: expected an array of [y, x] vertices with shape (K, 2), got shape {p.shape}.",
+                         param="roi")
     if not np.all(np.isfinite(p)):
-        raise InputError("ROI: vertices contain NaN or infinite values.")
+        raise InputError("ROI: vertices contain NaN or infinite values.", param="roi")
     if p.shape[0] == 2:
         (y0, x0), (y1, x1) = p
         p = np.array([[y0, x0], [y0, x1], [y1, x1], [y1, x0]], dtype=float)
     if p.shape[0] < 3:
-        raise InputError(f"ROI: a polygon needs at least 3 vertices (or 2 opposite rectangle corners), got {p.shape[0]}.")
+        raise InputError(f"ROI: a polygon needs at least 3 vertices (or 2 opposite rectangle corners), got {p.shape[0]}.",
+                         param="roi")
     if polygon_area(p) < 1.0:
-        raise InputError("ROI: the polygon has (almost) zero area; draw it around the tissue.")
+        raise InputError("ROI: the polygon has (almost) zero area; draw it around the tissue.", param="roi")
     return p
 
 
@@ -69,10 +71,11 @@ def check_roi(roi, shape_yx) -> np.ndarray:
     if ymax < 0 or xmax < 0 or ymin > Y - 1 or xmin > X - 1:
         raise InputError(
             f"ROI lies outside the image (ROI spans y {ymin:.0f}..{ymax:.0f}, x {xmin:.0f}..{xmax:.0f} px; "
-            f"image is {Y} x {X} px). Draw the ROI on the tissue in this video."
+            f"image is {Y} x {X} px). Draw the ROI on the tissue in this video.",
+            param="roi",
         )
     if roi_mask(p, (Y, X)).sum() < 1:
-        raise InputError("ROI does not cover any pixel of the image; draw it on the tissue.")
+        raise InputError("ROI does not cover any pixel of the image; draw it on the tissue.", param="roi")
     return p
 
 
@@ -184,14 +187,15 @@ def suggest_roi(
     import cv2
 
     if n_frames(frames) < 1:
-        raise InputError("suggest_roi: the video has no frames.")
+        raise InputError("suggest_roi: the video has no frames.", param="video")
     stack = sample_frames(frames, max_frames)
     T, Y, X = stack.shape
     size = float(min(Y, X))
     sigma = float(smooth_px) if smooth_px is not None else max(2.0, 0.01 * size)
     mean = ndi.gaussian_filter(stack.mean(0), sigma)
     if not np.ptp(mean) > 1e-6 * max(1.0, float(np.abs(mean).max())):
-        raise InputError("suggest_roi: the video has no contrast (uniform frames); draw the ROI by hand.")
+        raise InputError("suggest_roi: the video has no contrast (uniform frames); draw the ROI by hand.",
+                         param="roi")
     thr = _otsu(mean)
     dark = mean < thr
     left = right = axis = None
@@ -201,7 +205,7 @@ def suggest_roi(
         d = right - left
         dist = float(np.hypot(*d))
         if dist == 0:
-            raise InputError("suggest_roi: the left and right pillar points coincide.")
+            raise InputError("suggest_roi: the left and right pillar points coincide.", param="pillars")
         axis = d / dist
         ts = np.linspace(0.3, 0.7, 41)
         seg = left[None] + ts[:, None] * d[None]
@@ -238,7 +242,7 @@ def suggest_roi(
         mask &= (sax >= max(cut_l - over, 0.0)) & (sax <= dist - max(cut_r - over, 0.0))
     labels, n = ndi.label(mask)
     if n == 0:
-        raise InputError("suggest_roi: found no tissue-like region; draw the ROI by hand.")
+        raise InputError("suggest_roi: found no tissue-like region; draw the ROI by hand.", param="roi")
     sizes = ndi.sum(mask, labels, index=np.arange(1, n + 1))
     keep = int(np.argmax(sizes)) + 1
     if pillars is not None:
@@ -258,10 +262,12 @@ def suggest_roi(
             keep = int(np.bincount(central).argmax())
     comp = labels == keep
     if comp.mean() > 0.9:
-        raise InputError("suggest_roi: could not separate the tissue from the background; draw the ROI by hand.")
+        raise InputError("suggest_roi: could not separate the tissue from the background; draw the ROI by hand.",
+                         param="roi")
     comp = ndi.gaussian_filter(comp.astype(np.float32), sigma) > 0.5
     if not comp.any():
-        raise InputError("suggest_roi: the tissue region vanished after smoothing; draw the ROI by hand.")
+        raise InputError("suggest_roi: the tissue region vanished after smoothing; draw the ROI by hand.",
+                         param="roi")
     contours, _ = cv2.findContours(comp.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     c = max(contours, key=cv2.contourArea)
     eps = float(simplify_px) if simplify_px is not None else 1.5
@@ -272,5 +278,5 @@ def suggest_roi(
         poly = clip_half_plane(poly, left + cut_l * axis, axis)
         poly = clip_half_plane(poly, right - cut_r * axis, -axis)
     if poly.shape[0] < 3 or polygon_area(poly) < 16:
-        raise InputError("suggest_roi: the suggested region is too small; draw the ROI by hand.")
+        raise InputError("suggest_roi: the suggested region is too small; draw the ROI by hand.", param="roi")
     return poly
