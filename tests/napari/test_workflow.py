@@ -364,3 +364,37 @@ def test_params_validation_errors_point_at_their_field(make_napari_viewer):
             make()
         label = fields[e.value.param]  # the form has a field of that name
         assert label.endswith(f"in {where}") and gui_message(e.value, fields).endswith(f"set {label}.")
+
+
+def test_the_session_file_holds_the_track_and_model_steps(make_napari_viewer, qtbot, textured_movie, tmp_path):
+    """Session.model is a ModelParams: the GUI saves the Model step's parameters (and Track's flow
+    and beat settings) into the session and shows them again when the session is loaded."""
+    from napari_eht_vp._napari.widgets.workflow import WorkflowDock
+    from napari_eht_vp.core.beats import BeatParams
+    from napari_eht_vp.core.flow import FlowParams
+    from napari_eht_vp.core.model import ModelParams
+    from napari_eht_vp.core.session import Session
+    from napari_eht_vp.core.twitch import HillTwitch
+    from napari_eht_vp.core.video import Video
+
+    frames, _ = textured_movie
+    viewer = make_napari_viewer()
+    data, kwargs, _ = L.video_layer_data(Video.from_array(frames, fps=50.0, pixel_size_um=2.0), name="movie")
+    viewer.add_image(data, **kwargs)
+    dock = WorkflowDock(viewer)
+    qtbot.addWidget(dock)
+    mp = ModelParams(E_kPa=7.5, twitch=HillTwitch(peak_kPa=2.5, rate_hz=1.5))
+    dock.model.set_params(mp)
+    dock.track.set_flow_params(FlowParams(method="dis", reference_frame=4))
+    dock.track.beat_form.set_value(BeatParams(tissue_thickness_um=120.0))
+    path = dock.setup.save_session(tmp_path / "s.json")
+    s = Session.load(path)
+    assert isinstance(s.model, ModelParams) and s.model.E_kPa == 7.5 and s.model.twitch.peak_kPa == 2.5
+    assert s.flow.method == "dis" and s.flow.reference_frame == 4 and s.beats.tissue_thickness_um == 120.0
+
+    dock.model.set_params(ModelParams())  # the forms move on ...
+    dock.track.set_flow_params(FlowParams())
+    dock.setup.load_session(path)  # ... and the session brings them back
+    assert dock.model.params().E_kPa == 7.5 and dock.model.params().twitch.rate_hz == 1.5
+    assert dock.track.flow_params().method == "dis" and dock.track.flow_params().reference_frame == 4
+    assert dock.track.beat_form.value().tissue_thickness_um == 120.0

@@ -21,6 +21,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from qtpy.QtCore import Signal
 from qtpy.QtWidgets import QComboBox, QDoubleSpinBox, QFileDialog, QLabel, QVBoxLayout, QWidget
 
 from .. import _layers as L
@@ -67,8 +68,14 @@ def _spin(suffix: str, decimals: int, tooltip: str) -> QDoubleSpinBox:
 class SetupWidget(WorkflowWidget):
     """Setup of a recording: metadata, pillars, ROI, particle grid, pillar stiffness, session."""
 
+    #: emitted by :meth:`apply_state` with the state shown (the dock fills the other steps' forms)
+    state_applied = Signal(object)
+
     def __init__(self, napari_viewer, parent=None):
         super().__init__(napari_viewer, parent)
+        #: "flow" / "beats" / "model" -> a callable giving the other steps' current parameters for the
+        #: session file (set by the dock; without it the values the recording's layer carries are saved)
+        self.step_params: dict = {}
         import napari.layers as nl
 
         from ...core.particles import GridParams
@@ -490,7 +497,17 @@ class SetupWidget(WorkflowWidget):
             "video_path": sub.get("path"),
             "fps": fps, "pixel_size_um": px, "roi": self.roi(), "grid": self.grid_params(),
             "particles": parts, "pillars": pillars, "pillar_params": self.pillar_params(),
+            **self._step_params(),
         }
+
+    def _step_params(self) -> dict:
+        out = {}
+        for key, current in self.step_params.items():
+            try:
+                out[key] = current()
+            except Exception:  # noqa: BLE001 - an invalid form: keep what the layer carries
+                pass
+        return out
 
     def save_session(self, path=None):
         from ._session_io import save_session_file
@@ -587,6 +604,7 @@ class SetupWidget(WorkflowWidget):
             self.set_roi(state["roi"])
         if state.get("particles") is not None:
             self.set_particles(tuple(state["particles"]))
+        self.state_applied.emit(state)
 
     def _ensure_video(self, path, fps=None, pixel_size_um=None) -> bool:
         """Pick (or open) the recording at ``path``; False when it cannot be found or read."""

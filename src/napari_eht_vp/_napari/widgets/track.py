@@ -257,6 +257,11 @@ class TrackWidget(WorkflowWidget):
     def flow_params(self):
         return self.flow_form.value()
 
+    def set_flow_params(self, params):
+        """Show ``params`` (a :class:`FlowParams`) in the flow form."""
+        self.flow_form.set_value(params)
+        self._show_backend()
+
     def session(self):
         """The inputs as a core ``Session`` (same content as Setup's session file)."""
         from ...core.errors import InputError

@@ -12,6 +12,8 @@ The dock also connects the steps:
 * the display magnification chosen in 2. Track applies to the model nodes of 3. and 4.;
 * particles selected in the particle layer are plotted in 4. Fit too;
 * 4. Fit's *Use in 3. Model* fills the Model step;
+* the session file (1. Setup ▸ Save/Load session) holds the flow and beat settings of 2. Track and
+  the parameters of 3. Model too: saved from those forms, shown in them when loaded;
 * a results folder opened with *Open results folder…* (or File ▸ Open Folder) is shown by every
   step: recording, ROI, pillars, particles, tracks, force plot and beat table.
 
@@ -99,6 +101,10 @@ class WorkflowDock(QWidget):
         self.track.gain_changed.connect(self.fit.draw_layers)
         self.track.selection_changed.connect(self.fit.set_selection)
         self.fit.params_ready.connect(self._params_to_model)
+        # the session file holds every step's parameters: saved from the forms, shown in them when loaded
+        self.setup.step_params.update(flow=self.track.flow_params, beats=self.track.beat_form.value,
+                                      model=self.model.params)
+        self.setup.state_applied.connect(self._state_to_steps)
         self.track.runner.finished.connect(self._after_track)
         napari_viewer.layers.events.inserted.connect(self._on_inserted)
         self.destroyed.connect(lambda *_: _disconnect(napari_viewer.layers.events.inserted, self._on_inserted))
@@ -109,6 +115,19 @@ class WorkflowDock(QWidget):
     def _params_to_model(self, params):
         self.model.set_params(params, "the fit")
         self.tabs.setCurrentWidget(self.model)
+
+    def _state_to_steps(self, state: dict):
+        """A loaded session's flow, beat and model parameters fill 2. Track and 3. Model."""
+        from ...core.beats import BeatParams
+        from ...core.flow import FlowParams
+        from ...core.model import ModelParams
+
+        if state.get("flow") is not None:
+            self.track.set_flow_params(FlowParams.from_dict(state["flow"]))
+        if state.get("beats") is not None:
+            self.track.beat_form.set_value(BeatParams.from_dict(state["beats"]))
+        if state.get("model") is not None:
+            self.model.set_params(ModelParams.from_dict(state["model"]), "the session")
 
     def _after_track(self, state):
         if state == "done" and self.track.tracks is not None:
