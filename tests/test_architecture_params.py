@@ -209,3 +209,15 @@ def test_errors_about_the_roi_grid_and_pillars_name_them(tmp_path):
     assert param(lambda: read_pillars_json(tmp_path / "p.json")).param == "pillars"
     track = next(a for a in build_parser()._actions if a.dest == "command").choices["track"]
     assert cli_message(param(lambda: as_polygon([[1.0, 2.0]])), track).endswith("Use --roi / --auto-roi.")
+
+
+def test_every_params_class_round_trips_through_json():
+    """One Params object per stage, serialisable to the session file: JSON and back gives it again."""
+    import json
+
+    for cls in _params_classes():
+        obj = _build(cls)
+        text = json.dumps(obj.to_dict())
+        assert cls.from_dict(json.loads(text)) == obj, cls.__name__
+        with pytest.raises(InputError, match="unknown parameter"):
+            cls.from_dict({**json.loads(text), "no_such_field": 1})
