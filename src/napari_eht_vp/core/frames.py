@@ -34,9 +34,9 @@ def as_frames(frames):
         shape = frames.shape
     if len(shape) != 3:
         raise InputError(f"Expected frames of shape (T, Y, X), got shape {tuple(shape)}; pick one channel "
-                         "and one z-plane when reading the video.")
+                         "and one z-plane when reading the video.", param="video")
     if shape[0] < 1:
-        raise InputError("The recording has no frames.")
+        raise InputError("The recording has no frames.", param="video")
     return frames, tuple(int(s) for s in shape)
 
 
@@ -72,7 +72,8 @@ def read_frame(frames, t: int, bbox=None, *, dtype=np.float32, step: int = 1,
     if isinstance(full, np.memmap):
         release_pages(full)
     if check_finite and not np.isfinite(a).all():
-        raise InputError(f"Frame {int(t)} contains NaN or infinite values; optical flow needs finite intensities.")
+        raise InputError(f"Frame {int(t)} contains NaN or infinite values; optical flow needs finite intensities.",
+                         param="video")
     return a
 
 
@@ -110,6 +111,6 @@ def sample_frames(frames, max_frames: int, bbox=None, dtype=np.float32) -> np.nd
     """Stack (K, h, w) of up to ``max_frames`` evenly spaced frames (first and last included)."""
     T = n_frames(frames)
     if T < 1:
-        raise InputError("The video has no frames.")
+        raise InputError("The video has no frames.", param="video")
     idx = np.unique(np.linspace(0, T - 1, min(T, int(max_frames))).round().astype(int))
     return np.stack([read_frame(frames, int(i), bbox, dtype=dtype) for i in idx])

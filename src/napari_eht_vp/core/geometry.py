@@ -28,7 +28,7 @@ def axis_from_points(left_yx, right_yx) -> np.ndarray:
     d = np.asarray(right_yx, float) - np.asarray(left_yx, float)
     n = float(np.hypot(*d))
     if n == 0:
-        raise InputError("The left and right pillar points coincide; the tissue axis is undefined.")
+        raise InputError("The left and right pillar points coincide; the tissue axis is undefined.", param="pillars")
     return d / n
 
 
@@ -88,7 +88,7 @@ def roi_bbox(roi_or_points, shape_yx, margin_px: int = 0, *, min_size_px: int = 
     if out[1] - out[0] < min_size_px or out[3] - out[2] < min_size_px:
         raise InputError(f"The region y {y0}..{y1}, x {x0}..{x1} px (with a {int(margin_px)} px margin) lies "
                          f"outside the {shape_yx[0]} x {shape_yx[1]} px image or is thinner than {min_size_px} px; "
-                         "draw the ROI inside the image.")
+                         "draw the ROI inside the image.", param="roi")
     return out
 
 

@@ -172,13 +172,15 @@ def tension_source(kind: str, base=None, *, mode: str = "shortening", condition:
                             mode=mode, condition=condition, severity=severity, nai_mM=nai_mM, time_scale=time_scale)
     path = Path(kind)
     if path.suffix.lower() != ".csv":
-        raise InputError(f"active tension must be 'twitch', 'himces' or a .csv trace, got {kind!r}.")
+        raise InputError(f"active tension must be 'twitch', 'himces' or a .csv trace, got {kind!r}.",
+                         param="twitch_source")
     if not path.is_file():
-        raise InputError(f"the tension trace {path} does not exist.")
+        raise InputError(f"the tension trace {path} does not exist.", param="twitch_source")
     trace = TraceTwitch.from_csv(path)
     if not trace_as_is:
         top = float(np.max(np.abs(trace.tension_kPa_values)))
         if top <= 0:
-            raise InputError(f"{path}: the tension trace is zero everywhere; it cannot be scaled to {peak} kPa.")
+            raise InputError(f"{path}: the tension trace is zero everywhere; it cannot be scaled to {peak} kPa.",
+                             param="twitch_source")
         trace.scale = peak / top
     return trace
