@@ -39,7 +39,8 @@ def _params_classes() -> tuple:
             yield s
             yield from subclasses(s)
 
-    return tuple(sorted(set(subclasses(Params)), key=lambda c: (c.__module__, c.__name__)))
+    ours = {c for c in subclasses(Params) if c.__module__.startswith(core.__name__ + ".")}  # not the tests' own
+    return tuple(sorted(ours, key=lambda c: (c.__module__, c.__name__)))
 
 
 def _is_number(hint) -> bool:
