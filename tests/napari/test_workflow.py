@@ -364,6 +364,12 @@ def test_params_validation_errors_point_at_their_field(make_napari_viewer):
             make()
         label = fields[e.value.param]  # the form has a field of that name
         assert label.endswith(f"in {where}") and gui_message(e.value, fields).endswith(f"set {label}.")
+    from napari_eht_vp.core.fit.options import DiagnoseOptions, FitOptions
+
+    for make in (lambda: DiagnoseOptions(alpha=2.0), lambda: FitOptions(heldout=5.0)):
+        with pytest.raises(InputError) as e:
+            make()
+        assert gui_message(e.value, fields).endswith("in 4. Fit.")  # the fit options' bare names too
 
 
 def test_the_session_file_holds_the_track_and_model_steps(make_napari_viewer, qtbot, textured_movie, tmp_path):
