@@ -100,7 +100,6 @@ def run(args) -> int:
     from ..core.himces.source import tension_source
     from ..core.model import ModelParams, Network, simulate
     from ..core.rundir import make_summary, write_run
-
     from ..core.session import Session
 
     sess = None
