@@ -99,6 +99,10 @@ def test_session_save_load_round_trip(viewer_with_movie, qtbot, tmp_path):
     w.grid_form.set_value(GridParams(rows=2, cols=4, inset_px=4))
     w.set_particles(([[30.0, 40.0], [35.5, 60.25], [50.0, 80.0]], [0, 1, 9], [0, 0, -1], [0, 1, -1]))
     w.pillar_form.field("stiffness_uN_per_um").set(2.677)
+    from napari_eht_vp.core.particles import ParticleGrid
+
+    grid = w.state()["particles"]  # the widget's state holds the one particle representation
+    assert isinstance(grid, ParticleGrid) and grid.track_id.tolist() == [0, 1, 9] and grid.row.tolist() == [0, 0, -1]
     path = w.save_session(tmp_path / "s.json")
     s = Session.load(path)
     assert s.fps == 50.0 and s.pixel_size_um == 2.0

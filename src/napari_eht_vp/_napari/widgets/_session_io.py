@@ -30,10 +30,11 @@ def state_to_session(state: dict):
         if state.get(name) is not None:
             kwargs[name] = state[name]  # Params objects or their dicts (Session validates both)
     session = Session(**kwargs)
-    parts = state.get("particles")
-    if parts is not None:
-        pos, ids, row, col = parts
-        session.set_particles(pos, ids, row, col)
+    parts = state.get("particles")  # a ParticleGrid (or positions, ids, rows, cols)
+    if isinstance(parts, tuple):
+        session.set_particles(*parts)
+    elif parts is not None:
+        session.set_particles(parts)
     return session
 
 
@@ -44,10 +45,7 @@ def session_to_state(session) -> dict:
     if pil.left and pil.right:
         pillars = {"left": np.asarray(pil.left, float).reshape(-1, 2).tolist(),
                    "right": np.asarray(pil.right, float).reshape(-1, 2).tolist()}
-    parts = None
-    if session.particles:
-        p = session.particles
-        parts = (p.positions_px, p.track_id, p.row, p.col)
+    parts = session.particles if session.particles else None  # a ParticleGrid (None: none or empty)
     return {
         "video_path": session.video, "fps": session.fps, "pixel_size_um": session.pixel_size_um,
         "roi": None if session.roi is None else np.asarray(session.roi, float), "grid": session.grid,

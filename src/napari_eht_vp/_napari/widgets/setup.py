@@ -470,10 +470,20 @@ class SetupWidget(WorkflowWidget):
         return layer
 
     def particles(self):
+        """(positions px, track ids, rows, cols) of the particle layer (None without one)."""
         layer = self.particles_layer()
         if layer is None:
             return None
         return L.particles_from_points(layer.data, layer.features)
+
+    def particle_grid(self):
+        """The particle layer as a core ``ParticleGrid`` (None without one)."""
+        from ...core.particles import ParticleGrid
+
+        parts, layer = self.particles(), self.particles_layer()
+        if parts is None:
+            return None
+        return ParticleGrid.from_points(*parts, axis_yx=L.eht_meta(layer.metadata).get("axis_yx") or (0.0, 1.0))
 
     # -- session ---------------------------------------------------------------------------------------
     def session(self):
@@ -490,7 +500,7 @@ class SetupWidget(WorkflowWidget):
             pillars = self.pillars()
         except Exception:  # noqa: BLE001
             pillars = None
-        parts = self.particles()
+        parts = self.particle_grid()
         sub = L.eht_meta(layer.metadata) if layer is not None else {}
         return {
             "flow": sub.get("flow_params"), "beats": sub.get("beat_params"), "model": sub.get("model_params"),
@@ -603,7 +613,7 @@ class SetupWidget(WorkflowWidget):
         if state.get("roi") is not None:
             self.set_roi(state["roi"])
         if state.get("particles") is not None:
-            self.set_particles(tuple(state["particles"]))
+            self.set_particles(state["particles"])
         self.state_applied.emit(state)
 
     def _ensure_video(self, path, fps=None, pixel_size_um=None) -> bool:
