@@ -35,3 +35,21 @@ def test_summary_xlsx_holds_typed_numbers(small_run, tmp_path):
     assert list(rows[0]) == csv_rows[0] and len(rows) == len(csv_rows)
     np.testing.assert_allclose([r[-1] for r in rows[1:]], [float(r[-1]) for r in csv_rows[1:]])
     assert (small_run / "summary.xlsx").is_file()  # eht-vp track wrote one into the run folder too
+
+
+def test_long_tables_get_a_note_unless_all_sheets_are_asked_for(small_run, tmp_path):
+    openpyxl = pytest.importorskip("openpyxl")
+    from napari_eht_vp.cli import main
+    from napari_eht_vp.core.excel import write_summary_xlsx
+
+    with open(small_run / "tracks.csv", newline="") as fh:
+        n_tracks = sum(1 for _ in fh) - 1
+    out = write_summary_xlsx(small_run, tmp_path / "short.xlsx", max_rows=n_tracks - 1)
+    wb = openpyxl.load_workbook(out, read_only=True)
+    assert "tracks" not in wb.sheetnames and "force" in wb.sheetnames
+    notes = [r[1] for r in wb["summary"].iter_rows(min_row=2, values_only=True) if r[0] == "note"]
+    assert any(n.startswith(f"tracks.csv: {n_tracks} rows, not copied") and "--all" in n for n in notes), notes
+    assert main(["xlsx", str(small_run), "--all", "--out", str(tmp_path / "all.xlsx")]) == 0
+    wb = openpyxl.load_workbook(tmp_path / "all.xlsx", read_only=True)
+    assert len(list(wb["tracks"].iter_rows(values_only=True))) == n_tracks + 1
+    assert main(["xlsx", str(tmp_path)]) == 2  # not a run folder: a clear error

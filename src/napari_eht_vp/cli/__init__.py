@@ -17,7 +17,7 @@ from ..core.errors import EHTError
 from ._errors import cli_message
 
 #: sub-command modules, in the order they are listed by ``eht-vp --help``
-COMMAND_MODULES = ("demo", "synth", "track", "batch", "movie", "simulate", "fit", "himces")
+COMMAND_MODULES = ("demo", "synth", "track", "batch", "movie", "simulate", "fit", "himces", "xlsx")
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:

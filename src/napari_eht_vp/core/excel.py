@@ -10,6 +10,12 @@ reader and break the others, so the CSVs stay RFC 4180 and Excel users get
 ``summary.xlsx`` (typed numbers, no text parsing, correct in every locale) whenever
 ``openpyxl`` is installed (``pip install napari-eht-vp[excel]``). In Excel the CSVs open
 correctly too with *Data ▸ From Text/CSV* (delimiter: comma).
+
+openpyxl writes ~70 000 cells a second, so a long recording's per-VP and per-element tables
+(``tracks.csv``, ``strain.csv``: 100 VPs × 1000 frames = 1.4 M cells) would take longer to copy
+than the tracking itself. By default a CSV of more than :data:`XLSX_DEFAULT_MAX_ROWS` data rows
+gets no sheet, only a line on the "summary" sheet that says so; ``eht-vp xlsx RUN_DIR --all``
+(``max_rows=None``) writes every sheet.
 """
 
 from __future__ import annotations
@@ -18,7 +24,7 @@ import csv
 import json
 from pathlib import Path
 
-__all__ = ["write_summary_xlsx", "XLSX_SHEETS", "EXCEL_MAX_ROWS"]
+__all__ = ["write_summary_xlsx", "XLSX_SHEETS", "EXCEL_MAX_ROWS", "XLSX_DEFAULT_MAX_ROWS"]
 
 #: CSV file → sheet name of summary.xlsx (in this order; absent files are skipped)
 XLSX_SHEETS = (("force.csv", "force"), ("beats.csv", "beats"), ("beats_displacement.csv", "beats_displacement"),
@@ -26,6 +32,9 @@ XLSX_SHEETS = (("force.csv", "force"), ("beats.csv", "beats"), ("beats_displacem
                ("tracks.csv", "tracks"))
 #: rows per sheet in Excel (a longer table is cut with a note on the "summary" sheet)
 EXCEL_MAX_ROWS = 1_048_576
+#: by default, a CSV with more data rows than this gets no sheet (a note instead; the CSV is the
+#: primary output): 25 000 rows = 100 VPs × 250 frames, ≈ 5 s of openpyxl for a 14-column table
+XLSX_DEFAULT_MAX_ROWS = 25_000
 
 
 def _value(s: str):
@@ -53,10 +62,21 @@ def _flatten(d, prefix="") -> list[tuple[str, object]]:
     return out
 
 
-def write_summary_xlsx(folder, path=None) -> Path | None:
+def _n_data_rows(path: Path) -> int:
+    """Data rows of a CSV (lines after the header; its rows hold no line breaks)."""
+    n = 0
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            n += block.count(b"\n")
+    return max(n - 1, 0)
+
+
+def write_summary_xlsx(folder, path=None, max_rows: int | None = XLSX_DEFAULT_MAX_ROWS) -> Path | None:
     """Write ``summary.xlsx`` (a "summary" sheet of key/value pairs from summary.json, then one
     sheet per CSV of :data:`XLSX_SHEETS`) from the files in ``folder``; ``path`` default
-    ``folder/summary.xlsx``. Returns None (and writes nothing) when openpyxl is not installed."""
+    ``folder/summary.xlsx``. ``max_rows``: a CSV with more data rows gets no sheet but a note on
+    the summary sheet (None: every sheet, up to Excel's row limit). Returns None (and writes
+    nothing) when openpyxl is not installed."""
     try:
         from openpyxl import Workbook
     except ImportError:
@@ -74,6 +94,10 @@ def write_summary_xlsx(folder, path=None) -> Path | None:
     for name, sheet in XLSX_SHEETS:
         p = folder / name
         if not p.is_file():
+            continue
+        if max_rows is not None and (n := _n_data_rows(p)) > max_rows:
+            notes.append(f"{name}: {n} rows, not copied here (more than {max_rows}); open the CSV with "
+                         f"Data ▸ From Text/CSV, or write every sheet with 'eht-vp xlsx RUN_DIR --all'")
             continue
         s = wb.create_sheet(sheet)
         with open(p, newline="", encoding="utf-8") as fh:
