@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from scipy import ndimage as ndi
 
-from napari_eht_vp.core.registration import PatchRegistration, gaussian_smooth, spline_coefficients
+from napari_eht_vp.core.registration import (PatchRegistration, gaussian_smooth, spline_coefficients,
+                                             spline_coefficients_in_boxes, spline_sample)
 
 
 @pytest.mark.parametrize("shape", [(1, 9), (9, 1), (2, 2), (3, 5), (40, 33), (90, 120), (64, 552), (552, 64)])
@@ -28,6 +29,24 @@ def test_gaussian_smooth_is_scipys(shape, sigma):
     a = np.random.default_rng(7).random(shape) * 4000.0
     ref = ndi.gaussian_filter(a, sigma)
     np.testing.assert_allclose(gaussian_smooth(a, sigma), ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+
+
+def test_coefficients_in_boxes_and_sampling_are_the_full_frames():
+    """Crops (at the border and inside, touching or not) give the full frame's smoothed spline
+    coefficients inside their boxes, and sampling them is map_coordinates."""
+    a = np.random.default_rng(3).random((150, 260)) * 4000.0
+    full = spline_coefficients(gaussian_smooth(a, 1.0))
+    inner = np.array([[0, 30, 0, 70], [40, 75, 100, 180], [120, 150, 200, 260], [60, 64, 10, 11]])
+    outer = np.clip(inner + np.array([-24, 24, -24, 24]), 0, [150, 150, 260, 260])
+    got = spline_coefficients_in_boxes(a, outer, inner, 1.0, out=np.full(a.shape, np.nan))
+    inside = np.zeros(a.shape, bool)
+    for y0, y1, x0, x1 in inner:
+        inside[y0:y1, x0:x1] = True
+    np.testing.assert_allclose(got[inside], full[inside], rtol=0, atol=1e-10 * np.abs(full).max())
+    assert np.isnan(got[~inside]).all()  # nothing written outside the boxes
+    pts = np.random.default_rng(4).uniform([2, 2], [147, 257], (500, 2))
+    ref = ndi.map_coordinates(full, pts.T, order=3, prefilter=False, mode="nearest")
+    np.testing.assert_allclose(spline_sample(full, pts), ref, rtol=0, atol=1e-10 * np.abs(ref).max())
 
 
 def test_patch_registration_recovers_a_known_subpixel_shift():

@@ -37,7 +37,8 @@ from scipy import ndimage as ndi
 
 from .errors import InputError
 from .frames import n_frames, read_frame
-from .registration import gaussian_smooth, spline_coefficients
+from .registration import (gaussian_kernel, gaussian_smooth, spline_coefficients, spline_coefficients_in_boxes,
+                           spline_sample)
 
 __all__ = ["BackgroundMotion", "background_mask", "measure_background_motion"]
 
@@ -173,14 +174,46 @@ def background_mask(shape_yx, roi=None, pillar_points=None, pillar_radius_px=Non
 def _shift_int(img: np.ndarray, d: np.ndarray) -> np.ndarray:
     """``out[p] = img[p + d]`` for an integer shift d (edge values repeated)."""
     dy, dx = int(d[0]), int(d[1])
+    if dy == 0 and dx == 0:
+        return img
     Y, X = img.shape
     yi = np.clip(np.arange(Y) + dy, 0, Y - 1)
     xi = np.clip(np.arange(X) + dx, 0, X - 1)
     return img[np.ix_(yi, xi)]
 
 
+#: blocks (px) whose pixels' bounding boxes are the crops that :class:`_Registration` filters
+_BLOCK_PX = 64
+#: how far (px) the shift may move within a frame from the crops' integer placement
+_ALLOW_PX = 3
+#: pad (px) beyond the Gaussian's radius over which a crop edge's spline error decays (0.268ᵏ)
+_SPLINE_PAD_PX = 20
+
+
+def _pixel_boxes(pix: np.ndarray, block_px: int = _BLOCK_PX) -> np.ndarray:
+    """(K, 4) (y0, y1, x0, x1) bounding boxes of the pixels of runs of neighbouring
+    ``block_px`` blocks along x (one crop per run: fewer, wider crops than one per block)."""
+    q = pix.astype(np.int64)
+    by, bx = q[:, 0] // block_px, q[:, 1] // block_px
+    out = []
+    for row in np.unique(by):
+        in_row = by == row
+        cols = np.unique(bx[in_row])
+        runs = np.split(cols, np.flatnonzero(np.diff(cols) > 1) + 1)
+        for run in runs:
+            sel = q[in_row & (bx >= run[0]) & (bx <= run[-1])]
+            lo, hi = sel.min(axis=0), sel.max(axis=0) + 1
+            out.append((lo[0], hi[0], lo[1], hi[1]))
+    return np.asarray(out, np.int64).reshape(-1, 4)
+
+
 class _Registration:
-    """Translation + gain + offset registration of a set of pixels to a template."""
+    """Translation + gain + offset registration of a set of pixels to a template.
+
+    The frame's smoothing and spline prefilter run only on crops around the pixels' blocks
+    (:func:`~.registration.spline_coefficients_in_boxes`: the full frame's coefficients there to
+    < 1e-11 relative), placed at the integer part of the starting shift; should the shift move
+    more than :data:`_ALLOW_PX` from it within the frame, the frame is filtered whole."""
 
     def __init__(self, template: np.ndarray, pix: np.ndarray, labels: np.ndarray, n_regions: int, smooth_px: float):
         self.pix = pix  # (n, 2) float pixel coordinates (y, x)
@@ -192,25 +225,51 @@ class _Registration:
         yy, xx = pix[:, 0].astype(int), pix[:, 1].astype(int)
         self.T = tmpl[yy, xx]
         self.G = np.column_stack([gy[yy, xx], gx[yy, xx]])
+        self.A = np.column_stack([self.G, self.T, np.ones(self.T.size)])
+        self.AtA = self.A.T @ self.A + 1e-12 * np.eye(4)
+        # per region: the least-squares solution operator of its linearised correction
+        self.region_sel, self.region_pinv = [], []
+        for k in range(self.K):
+            sel = np.flatnonzero(self.labels == k)
+            self.region_sel.append(sel)
+            self.region_pinv.append(np.linalg.pinv(self.A[sel]) if sel.size >= 20 else None)
+        self.shape = template.shape
+        self.boxes = _pixel_boxes(pix)
+        self.pad = (gaussian_kernel(self.smooth).size - 1) // 2 + _SPLINE_PAD_PX
+        self._coef = np.zeros(self.shape, np.float64)
 
     def _prepare(self, img):
         s = gaussian_smooth(img, self.smooth) if self.smooth > 0 else img  # = ndi.gaussian_filter
         return spline_coefficients(s)  # = ndi.spline_filter(order=3, mirror), compiled
 
+    def _prepare_boxes(self, img, shift):
+        """Coefficients valid for samples within :data:`_ALLOW_PX` of ``pix + shift``."""
+        Y, X = self.shape
+        b = self.boxes + np.repeat(np.asarray(shift, np.int64), 2)[None, :]
+        g = _ALLOW_PX + 3  # the cubic's taps reach floor(q) − 1 … floor(q) + 2
+        lim = np.array([Y, Y, X, X])
+        inner = np.clip(b + np.array([-g, g, -g, g]), 0, lim)
+        outer = np.clip(inner + np.array([-self.pad, self.pad, -self.pad, self.pad]), 0, lim)
+        return spline_coefficients_in_boxes(img, outer, inner, self.smooth, out=self._coef)
+
     def register(self, img, d0, max_iter: int = 10, tol_px: float = 1e-4):
         """(d (2,), gain, offset, warped values (n,)) for frame ``img`` from start ``d0``."""
-        coef = self._prepare(img)
         d = np.asarray(d0, float).copy()
+        if not np.all(np.isfinite(d)):
+            return None
+        placed = np.round(d).astype(np.int64)
+        coef = self._prepare_boxes(img, placed)
+        whole = False
         g, c = 1.0, 0.0
-        A = np.column_stack([self.G, self.T, np.ones(self.T.size)])
-        AtA = A.T @ A
-        vals = None
+        A, AtA = self.A, self.AtA
+        vals = np.empty(self.pix.shape[0])
         for _ in range(max_iter):
-            q = self.pix + d
-            vals = ndi.map_coordinates(coef, [q[:, 0], q[:, 1]], order=3, prefilter=False, mode="nearest")
+            if not whole and np.max(np.abs(d - placed)) > _ALLOW_PX:
+                coef, whole = self._prepare(img), True
+            spline_sample(coef, self.pix + d, out=vals)
             e = vals - (g * self.T + c)
             # vals(d + Δ) ≈ vals + G Δ (template gradient); model g T + c
-            step = np.linalg.solve(AtA + 1e-12 * np.eye(4), A.T @ (-e))
+            step = np.linalg.solve(AtA, A.T @ (-e))
             d += step[:2]
             g -= step[2]
             c -= step[3]
@@ -218,8 +277,9 @@ class _Registration:
                 return None
             if np.hypot(*step[:2]) < tol_px:
                 break
-        q = self.pix + d
-        vals = ndi.map_coordinates(coef, [q[:, 0], q[:, 1]], order=3, prefilter=False, mode="nearest")
+        if not whole and np.max(np.abs(d - placed)) > _ALLOW_PX:
+            coef = self._prepare(img)
+        vals = spline_sample(coef, self.pix + d)
         return d, g, c, vals
 
     def regions(self, vals, d, g, c):
@@ -228,15 +288,12 @@ class _Registration:
         e = vals - (g * self.T + c)
         out = np.full((self.K, 2), np.nan)
         for k in range(self.K):
-            sel = self.labels == k
-            if sel.sum() < 20:
+            P = self.region_pinv[k]
+            if P is None:
                 continue
-            A = np.column_stack([self.G[sel], self.T[sel], np.ones(int(sel.sum()))])
-            try:
-                step = np.linalg.lstsq(A, -e[sel], rcond=None)[0]
-            except np.linalg.LinAlgError:
-                continue
-            out[k] = d + step[:2]
+            step = P @ (-e[self.region_sel[k]])
+            if np.all(np.isfinite(step)):
+                out[k] = d + step[:2]
         return out, float(np.std(e))
 
 

@@ -46,7 +46,7 @@ from .frames import release_pages
 from .geometry import disc_offsets
 
 __all__ = ["MODELS", "PatchRegistration", "CropRegistration", "RegistrationResult", "spline_coefficients",
-           "gaussian_smooth", "affine_fit"]
+           "gaussian_smooth", "affine_fit", "spline_coefficients_in_boxes", "spline_sample", "gaussian_kernel"]
 
 #: registration models accepted by :class:`PatchRegistration`
 MODELS = ("affine", "translation")
@@ -186,6 +186,47 @@ def _spline_prefilter_cols(a):
             a[i, j] = z * (a[i + 1, j] - a[i, j])
 
 
+def gaussian_kernel(sigma_px: float) -> np.ndarray:
+    """The 1-D kernel of ``scipy.ndimage.gaussian_filter`` (radius int(4σ + 0.5), normalised)."""
+    sigma = float(sigma_px)
+    r = int(4.0 * sigma + 0.5)
+    if not sigma > 0 or r < 1:
+        return np.ones(1)
+    x = np.arange(-r, r + 1, dtype=np.float64)
+    k = np.exp(-0.5 * (x / sigma) ** 2)
+    return k / k.sum()
+
+
+def spline_coefficients_in_boxes(image, outer, inner, smooth_px: float = 0.0, out=None) -> np.ndarray:
+    """:func:`spline_coefficients` (of the image smoothed by σ = ``smooth_px``) where they are
+    needed only: inside the boxes ``inner`` (K, 4) = (y0, y1, x0, x1), each computed on its crop
+    ``outer`` (the box grown by a pad, clipped to the image). Where a crop meets the image border
+    the boundary rules are the full image's (reflect for the Gaussian, mirror for the spline);
+    inside the image, the crop edge's error decays as 0.268ᵏ over the k px of pad (k ≥ 20 after
+    the Gaussian's radius: < 1e-11 relative). ``out``: a float64 array of the image's shape
+    (reused; left as it was outside the boxes). One compiled call for all boxes."""
+    a = np.asarray(image)
+    if a.ndim != 2:
+        raise InputError(f"spline_coefficients_in_boxes: expected a 2-D image, got shape {a.shape}.")
+    if out is None:
+        out = np.zeros(a.shape, np.float64)
+    k = gaussian_kernel(smooth_px)
+    _box_coefficients(np.ascontiguousarray(a, np.float64), np.ascontiguousarray(outer, np.int64),
+                      np.ascontiguousarray(inner, np.int64), k, out)
+    return out
+
+
+def spline_sample(coef, points_yx, out=None) -> np.ndarray:
+    """Values of the cubic B-spline with coefficients ``coef`` at the points (n, 2) (y, x) px:
+    ``scipy.ndimage.map_coordinates(coef, points.T, order=3, prefilter=False)`` for points inside
+    the image, in one compiled loop."""
+    pts = np.ascontiguousarray(points_yx, np.float64)
+    if out is None:
+        out = np.empty(pts.shape[0])
+    _sample_points(coef, pts, out)
+    return out
+
+
 # -- compiled kernels -------------------------------------------------------------------------------
 
 @njit(cache=True, nogil=True, inline="always")
@@ -237,6 +278,67 @@ def _spline_value(coef, y, x):
             + wy1 * (wx0 * coef[r1, c0] + wx1 * coef[r1, c1] + wx2 * coef[r1, c2] + wx3 * coef[r1, c3])
             + wy2 * (wx0 * coef[r2, c0] + wx1 * coef[r2, c1] + wx2 * coef[r2, c2] + wx3 * coef[r2, c3])
             + wy3 * (wx0 * coef[r3, c0] + wx1 * coef[r3, c1] + wx2 * coef[r3, c2] + wx3 * coef[r3, c3]))
+
+
+@njit(cache=True, nogil=True)
+def _reflect(i, n):
+    """Index i folded into 0..n−1 by half-sample symmetry (scipy "reflect", OpenCV BORDER_REFLECT)."""
+    while i < 0 or i >= n:
+        if i < 0:
+            i = -i - 1
+        else:
+            i = 2 * n - i - 1
+    return i
+
+
+@njit(cache=True, nogil=True)
+def _box_coefficients(img, outer, inner, k, out):
+    """Gaussian (kernel k, reflect) then cubic-spline prefilter (mirror) of every crop ``outer``;
+    the part inside ``inner`` written into ``out`` (see :func:`spline_coefficients_in_boxes`)."""
+    r = (k.size - 1) // 2
+    for b in range(outer.shape[0]):
+        y0, y1, x0, x1 = outer[b, 0], outer[b, 1], outer[b, 2], outer[b, 3]
+        H = y1 - y0
+        W = x1 - x0
+        if H <= 0 or W <= 0:
+            continue
+        tmp = np.empty((H, W))
+        if r == 0:
+            for i in range(H):
+                for j in range(W):
+                    tmp[i, j] = img[y0 + i, x0 + j]
+        else:
+            rows = np.empty((H, W))
+            for i in range(H):
+                src = img[y0 + i]
+                for j in range(W):
+                    s = 0.0
+                    if r <= j < W - r:
+                        for t in range(-r, r + 1):
+                            s += k[t + r] * src[x0 + j + t]
+                    else:
+                        for t in range(-r, r + 1):
+                            s += k[t + r] * src[x0 + _reflect(j + t, W)]
+                    rows[i, j] = s
+            for i in range(H):
+                for j in range(W):
+                    tmp[i, j] = 0.0
+                for t in range(-r, r + 1):
+                    ii = _reflect(i + t, H)
+                    kt = k[t + r]
+                    for j in range(W):
+                        tmp[i, j] += kt * rows[ii, j]
+        _spline_prefilter_rows(tmp)
+        _spline_prefilter_cols(tmp)
+        for i in range(inner[b, 0], inner[b, 1]):
+            for j in range(inner[b, 2], inner[b, 3]):
+                out[i, j] = tmp[i - y0, j - x0]
+
+
+@njit(cache=True, nogil=True)
+def _sample_points(coef, pts, out):
+    for n in range(pts.shape[0]):
+        out[n] = _spline_value(coef, pts[n, 0], pts[n, 1])
 
 
 @njit(cache=True, nogil=True)
