@@ -7,8 +7,10 @@ the reference frame, the pillar force).
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
+import threading
 
 import numpy as np
 
@@ -42,7 +44,16 @@ class NetworkModel:
     ``twitch``: the active-tension template (default HillTwitch; a
     :class:`~napari_eht_vp.core.himces.HimcesTwitch` makes the hiMCES beat the shape, with
     ``peak_kPa``, ``onset_s``, ``rate_hz`` and ``time_scale`` taken from the values).
+
+    Simulations are memoised (least recently used, up to :attr:`cache_bytes` of predictions):
+    the loop asks for the same parameter values again — each refit's start point, the base
+    columns of the candidates' Jacobians at the same fit — 795 of 5816 runs on the shared real
+    movie. An effect at its null is the model without it (same key). The cached predictions are
+    read-only and shared: they are the same numbers a new run gives.
     """
+
+    #: memory for memoised predictions (bytes)
+    cache_bytes = 64 * 2**20
 
     def __init__(self, network, time_s, reference_frame: int = 0, template=None, twitch=None):
         from ..model import EFFECTS, ModelParams  # noqa: PLC0415
@@ -61,6 +72,21 @@ class NetworkModel:
         for name, spec in EFFECTS.items():
             params = getattr(spec, "parameters", None) or {}
             self._nulls[name] = {p: getattr(ps, "null", None) for p, ps in params.items()}
+        self._memo: collections.OrderedDict = collections.OrderedDict()
+        self._memo_bytes = 0
+        self._memo_lock = threading.Lock()
+        self.n_simulations = 0  # runs of the network model (cache misses)
+
+    def _key(self, values: dict):
+        """The simulation's identity: the scalar values, effects at their null left out (None:
+        not memoisable)."""
+        base, eff = [], []
+        for k, v in values.items():
+            if not np.isscalar(v):
+                return None
+            (eff if "." in k else base).append((k, float(v)))
+        effects = effects_from_values(dict(eff), self._nulls)
+        return tuple(sorted(base)), tuple(sorted((e, tuple(sorted(d.items()))) for e, d in effects.items()))
 
     @property
     def twitch_source(self) -> str:
@@ -85,8 +111,33 @@ class NetworkModel:
         return dataclasses.replace(self.template, **changes)
 
     def __call__(self, values: dict) -> Prediction:
+        key = self._key(values)
+        if key is not None:
+            with self._memo_lock:
+                hit = self._memo.get(key)
+                if hit is not None:
+                    self._memo.move_to_end(key)
+                    return hit
+        pred = self._simulate(values)
+        if key is not None:
+            arrays = [a for a in (pred.disp_um, pred.deflection_um, pred.force_uN) if a is not None]
+            for a in arrays:
+                a.setflags(write=False)
+            size = sum(a.nbytes for a in arrays)
+            with self._memo_lock:
+                if key not in self._memo and size <= self.cache_bytes:
+                    self._memo[key] = pred
+                    self._memo_bytes += size
+                    while self._memo_bytes > self.cache_bytes:
+                        _k, old = self._memo.popitem(last=False)
+                        self._memo_bytes -= sum(a.nbytes for a in (old.disp_um, old.deflection_um, old.force_uN)
+                                                if a is not None)
+        return pred
+
+    def _simulate(self, values: dict) -> Prediction:
         from ..model import simulate  # noqa: PLC0415
 
+        self.n_simulations += 1
         params = self.model_params(values)
         try:
             sim = simulate(self.network, params, self.time_s)

@@ -24,14 +24,16 @@ except ImportError:  # pragma: no cover - numba is a declared dependency
 
 
 def band_ordering(n_nodes_total: int, ei: np.ndarray, ej: np.ndarray, axial=None):
-    """(first DOF of every node (M,), half-bandwidth b) of the better of two node orders:
-    reverse Cuthill–McKee, and (if ``axial`` coordinates are given) sorting along the axis."""
+    """(first DOF of every node (M,), half-bandwidth b) of the best node order: reverse
+    Cuthill–McKee, or sorting by ``axial`` (one (M,) sort key, e.g. the coordinate along the
+    axis, or a list of candidate keys, e.g. also the grid's column-major index)."""
     M = n_nodes_total
     A = sp.coo_matrix((np.ones(ei.size), (ei, ej)), shape=(M, M)).tocsr()
     A = A + A.T + sp.identity(M, format="csr")
     perms = [reverse_cuthill_mckee(A.tocsr(), symmetric_mode=True)]
     if axial is not None:
-        perms.append(np.argsort(np.asarray(axial, float), kind="stable"))
+        keys = axial if isinstance(axial, (list, tuple)) else [axial]
+        perms += [np.argsort(np.asarray(k, float), kind="stable") for k in keys]
     best = None
     for perm in perms:
         rank = np.empty(M, dtype=np.int64)

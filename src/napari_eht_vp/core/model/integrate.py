@@ -266,7 +266,15 @@ def _band(network: Network):
         ax[network.n_nodes + 1] = np.inf
         order_key = np.empty(M)
         order_key[np.lexsort((pp, ax))] = np.arange(M)  # column by column, top to bottom
-        cache[key] = band_ordering(M, network.element_i, network.element_j, order_key)
+        # the grid's own columns (a tracked grid's columns are not straight: sorted by the axial
+        # coordinate they interleave; real 5 × 20 network: half-bandwidth 19 -> 13 DOFs)
+        N = network.n_nodes
+        grid_key = np.empty(M)
+        grid_key[:N] = (np.asarray(network.col, float) * (float(np.max(network.row)) + 1.0 if N else 1.0)
+                        + np.asarray(network.row, float))
+        grid_key[N] = -np.inf
+        grid_key[N + 1] = np.inf
+        cache[key] = band_ordering(M, network.element_i, network.element_j, [order_key, grid_key])
     return cache[key]
 
 
