@@ -235,3 +235,25 @@ def test_kernel_hands_over_to_scipy_stepper_mid_run(strip, monkeypatch):
     r = simulate(strip, ModelParams(), t)
     assert r.info["fallback_at_step"] == 50
     assert np.abs(r.positions_um - ref.positions_um).max() < 1e-8
+
+
+def test_fit_runs_skip_element_forces_and_repeat_from_the_memo(strip):
+    """element_forces=False changes nothing but the (T, E) element forces; the fit's forward
+    model gives a repeated parameter set (an effect at its null = no effect) from its memo."""
+    from napari_eht_vp.core.fit.forward import NetworkModel
+
+    t = np.arange(40) / 50.0
+    p = ModelParams(twitch=HillTwitch(peak_kPa=2.0, rate_hz=1.0, onset_s=0.1),
+                    effects={"regional_contractility": {"transverse_gradient": 0.2}})
+    full, lean = simulate(strip, p, t), simulate(strip, p, t, element_forces=False)
+    np.testing.assert_array_equal(full.positions_um, lean.positions_um)
+    np.testing.assert_array_equal(full.force_uN, lean.force_uN)
+    assert lean.element_passive_force_uN is None and full.element_passive_force_uN.shape == (t.size, strip.n_elements)
+    model = NetworkModel(strip, t)
+    v = {"peak_kPa": 2.0, "onset_s": 0.1, "rate_hz": 1.0, "E_kPa": 12.0}
+    a = model(v)
+    b = model({**v, "regional_contractility.transverse_gradient": 0.0})  # at its null
+    c = model({**v, "E_kPa": 12.5})
+    assert b is a and model.n_simulations == 2 and not a.disp_um.flags.writeable
+    assert np.abs(c.disp_um - a.disp_um).max() > 1e-3  # a different model is simulated
+    np.testing.assert_array_equal(model._simulate(v).disp_um, a.disp_um)  # the memo holds what a run gives

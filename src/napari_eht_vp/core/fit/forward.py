@@ -140,7 +140,7 @@ class NetworkModel:
         self.n_simulations += 1
         params = self.model_params(values)
         try:
-            sim = simulate(self.network, params, self.time_s)
+            sim = simulate(self.network, params, self.time_s, element_forces=False)
         except (FloatingPointError, np.linalg.LinAlgError, ValueError) as exc:  # diverging trial point
             if isinstance(exc, InputError):
                 raise

@@ -278,7 +278,7 @@ def _band(network: Network):
     return cache[key]
 
 
-def simulate(network: Network, params=None, t_s=None, *, backend: str = "auto") -> SimResult:
+def simulate(network: Network, params=None, t_s=None, *, backend: str = "auto", element_forces: bool = True) -> SimResult:
     """Simulate the network on the output time base ``t_s`` (s).
 
     Parameters
@@ -288,6 +288,8 @@ def simulate(network: Network, params=None, t_s=None, *, backend: str = "auto") 
     t_s : (T,) strictly increasing output times (s), e.g. ``np.arange(n_frames) / fps``.
     backend : "auto" (compiled numba kernels when available), "numba" or "scipy" (pure
         numpy/scipy reference implementation; same equations and tolerances).
+    element_forces : False leaves the (T, E) element force arrays of the result None (a fit
+        needs only the motion and the pillar force: ~15 % of a run of the real 5 × 20 network).
 
     Returns
     -------
@@ -305,7 +307,7 @@ def simulate(network: Network, params=None, t_s=None, *, backend: str = "auto") 
         raise InputError("simulate: give the output times t_s (s), e.g. np.arange(n_frames) / fps.")
     t = _check_times(t_s)
     if params.rtol is not None and params.integrator == "implicit" and params.dt_s is None:
-        return _simulate_to_tolerance(network, params, t, backend)
+        return _simulate_to_tolerance(network, params, t, backend, element_forces=element_forces)
     setup = make_setup(network, params)
     mech = Mechanics(network, params, setup)
     M = mech.M
@@ -418,17 +420,17 @@ def simulate(network: Network, params=None, t_s=None, *, backend: str = "auto") 
         info.update(n_steps=int(steps.size - 1), newton_iterations=stepper.n_iter,
                     factorisations=stepper.n_fact, halvings=stepper.n_halvings)
 
-    return _assemble(network, params, mech, t, U_out, V_out, act[out_index], info)
+    return _assemble(network, params, mech, t, U_out, V_out, act[out_index], info, element_forces)
 
 
-def _simulate_to_tolerance(network, params, t, backend, max_halvings: int = 10) -> SimResult:
+def _simulate_to_tolerance(network, params, t, backend, max_halvings: int = 10, element_forces: bool = True) -> SimResult:
     """Halve the step from ``max_dt_s`` until the Richardson error estimate meets ``rtol``."""
     p = params
     order = params.implicit_order
     dt = float(params.max_dt_s)
-    coarse = simulate(network, p.replace(rtol=None, dt_s=dt), t, backend=backend)
+    coarse = simulate(network, p.replace(rtol=None, dt_s=dt), t, backend=backend, element_forces=element_forces)
     for _ in range(max_halvings):
-        fine = simulate(network, p.replace(rtol=None, dt_s=dt / 2), t, backend=backend)
+        fine = simulate(network, p.replace(rtol=None, dt_s=dt / 2), t, backend=backend, element_forces=element_forces)
         err = float(np.max(np.abs(fine.positions_um - coarse.positions_um))) / (2.0**order - 1.0)
         scale = float(np.max(np.abs(fine.displacement_um))) if fine.displacement_um.size else 0.0
         if err <= params.rtol * max(scale, 1e-12):
@@ -443,25 +445,26 @@ def _simulate_to_tolerance(network, params, t, backend, max_halvings: int = 10) 
     )
 
 
-def _assemble(network, params, mech: Mechanics, t, U_out, V_out, act_out, info) -> SimResult:
+def _assemble(network, params, mech: Mechanics, t, U_out, V_out, act_out, info, element_forces=True) -> SimResult:
     N, M = mech.N, mech.M
     T = t.size
     E = mech.i.size
-    # element forces at the output times, vectorised over time
-    d = mech.d0[None] + (U_out[:, mech.j] - U_out[:, mech.i])
-    L = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
-    u = d / L[..., None]
-    from .forces import stiffening
+    passive = active = viscous = None
+    if element_forces:  # element forces at the output times, vectorised over time
+        d = mech.d0[None] + (U_out[:, mech.j] - U_out[:, mech.i])
+        L = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
+        u = d / L[..., None]
+        from .forces import stiffening
 
-    g, _ = stiffening(L / mech.L0[None] - 1.0, mech.beta)
-    passive = mech.EA[None] * g
-    active = np.zeros((T, E))
-    active[:, mech.active_idx] = act_out
-    if mech.has_dashpots:
-        dV = V_out[:, mech.j] - V_out[:, mech.i]
-        viscous = mech.c[None] * np.einsum("tei,tei->te", u, dV)
-    else:
-        viscous = np.zeros((T, E))
+        g, _ = stiffening(L / mech.L0[None] - 1.0, mech.beta)
+        passive = mech.EA[None] * g
+        active = np.zeros((T, E))
+        active[:, mech.active_idx] = act_out
+        if mech.has_dashpots:
+            dV = V_out[:, mech.j] - V_out[:, mech.i]
+            viscous = mech.c[None] * np.einsum("tei,tei->te", u, dV)
+        else:
+            viscous = np.zeros((T, E))
     drift = (t - t[0])[:, None] * mech.drift_um_s[None, :]
     axis = network.axis_yx
     # the tracked pillar tops: the attachment points' motion × the cantilever's top gain, + drift

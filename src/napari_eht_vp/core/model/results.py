@@ -32,6 +32,7 @@ class SimResult:
     element_active_force_uN : (T, E) active Hill tension per element (µN).
     element_passive_force_uN : (T, E) elastic tension per element (µN, incl. strain stiffening).
     element_viscous_force_uN : (T, E) dashpot tension per element (µN; zeros without dashpots).
+        The three element forces are None when simulated with ``element_forces=False``.
     drift_um : (T, 2) rigid drift (y, x) µm added to all observed positions.
     stiffness_left_uN_per_um, stiffness_right_uN_per_um : pillar stiffnesses for a load at the
         tracked top (µN/µm; the nominal ones × ``pillar_asymmetry``).
