@@ -159,9 +159,10 @@ def test_choose_reference_warns_mid_contraction(synth, texture):
     # the recording starts in the middle of a twitch (peak at frame 0)
     amp, frames = _beats_sequence(synth, texture, 34, [-4, 14], 8, 3.0)
     assert amp[0] > 2.5
-    with pytest.warns(RestFrameWarning, match="does not start at rest"):
+    with pytest.warns(RestFrameWarning, match="does not start at rest") as rec:
         ref, info = choose_reference_frame(frames)
     assert amp[ref] == 0 and not info["starts_at_rest"]
+    assert {w.message.param for w in rec if w.category is RestFrameWarning} == {"reference_frame"}  # --reference-frame
     # iter_flows chooses the reference automatically (and warns too)
     with pytest.warns(RestFrameWarning):
         it_info = {}

@@ -311,9 +311,9 @@ def choose_reference_frame(frames, bbox=None, *, quiet_fraction: float = 0.25, m
                 interval=(int(s), int(e)), starts_at_rest=bool(starts_at_rest), downsample=int(factor),
                 active=bool(active), noise_level=noise)
     if warn and not starts_at_rest:
-        warnings.warn(
+        warnings.warn(RestFrameWarning(
             f"The recording does not start at rest (frame 0 is {'moving' if ms[0] > thr else 'displaced'}; "
             f"quiet level {low:.3g}, frame-0 motion {m[1]:.3g}). Using frame {ref} (quietest point of the "
             f"diastolic interval {s}–{e - 1}) as the reference; set FlowParams.reference_frame to override.",
-            RestFrameWarning, stacklevel=2)
+            param="reference_frame"), stacklevel=2)
     return ref, info
