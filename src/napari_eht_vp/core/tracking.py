@@ -146,12 +146,15 @@ class _Quality:
         registered local affine motion of the point."""
         from .flow import sample_flow
 
-        u = sample_flow(flow, self.patch.reshape(-1, 2), order=1).reshape(self.patch.shape)
-        target = self.patch + u
-        if delta is not None:
-            target = target + delta[:, None, :]
+        use = np.isfinite(affine).all(axis=1) if affine is not None else np.zeros(self.patch.shape[0], bool)
+        target = np.empty(self.patch.shape)
+        rest = ~use
+        if rest.any():  # the flow only where no registered motion replaces it
+            patch = self.patch[rest]
+            target[rest] = patch + sample_flow(flow, patch.reshape(-1, 2), order=1).reshape(patch.shape)
+            if delta is not None:
+                target[rest] += delta[rest][:, None, :]
         if affine is not None:
-            use = np.isfinite(affine).all(axis=1)
             if use.any():
                 a = affine[use]
                 o = self.offs[None]
