@@ -55,7 +55,7 @@ def register(subparsers) -> None:
     pl.add_argument("--max-effects", type=int, default=3, help="stop after adding this many effects (default 3)")
     pl.add_argument("--bic-threshold", type=float, default=10.0, help="ΔBIC needed to accept an effect (default 10)")
     pl.add_argument("--min-heldout-gain", type=float, default=0.10,
-                    help="relative held-out RMS reduction needed to accept an effect (default 0.10)")
+                    help="relative reduction of the held-out residual (noise-weighted displacements + force) needed to accept an effect (default 0.10)")
     pl.set_defaults(func=_run_loop)
 
 

@@ -22,7 +22,9 @@ are refitted, at most ``n_refit`` of them.
 
 Acceptance of a refit (base + accepted effects + candidate, all free): ΔBIC below
 −``bic_threshold`` (BIC with the effective sample size n/κ and unknown noise scale), the
-held-out RMS reduced by at least ``min_heldout_gain`` (relative), and at least one effect
+held-out residual reduced by at least ``min_heldout_gain`` (relative, 1 − √(χ² ratio) of the
+noise-weighted held-out χ² of displacements and pillar deflections: :func:`heldout_gain`, so
+an effect that fixes the force counts), and at least one effect
 parameter away from its null value by ``min_z`` standard errors; and no independent
 measurement of the run contradicts it (``FitEffect.check`` with ``FitProblem.evidence``: a
 ``rigid_drift`` that the static background does not show is rejected).
@@ -350,6 +352,49 @@ def joint_gate(problem: FitProblem, fit: FitResult, scores: list[CandidateScore]
     return ok, values, why
 
 
+def heldout_chi2(problem: FitProblem, fit: FitResult) -> float:
+    """Held-out χ² of ``fit`` with pure noise weights: displacements and pillar deflections, each
+    in units of its own noise (not the fit's re-weighted force block). It decides whether a
+    refit generalises (:func:`heldout_gain`) and which passing refit wins: not the held-out
+    displacement RMS alone, in which an effect that fixes the force (a softer pillar, a lever)
+    gains nothing, and not the re-weighted χ², in which a large force misfit of every candidate
+    outweighs the displacements. NaN without held-out frames."""
+    if not problem.heldout.any():
+        return math.nan
+    r = heldout_residual(problem, fit)
+    return float(r @ r)
+
+
+def heldout_residual(problem: FitProblem, fit: FitResult) -> np.ndarray:
+    """Held-out residual of ``fit`` with pure noise weights (displacements and pillar
+    deflections, each in units of its own noise); its squared norm is :func:`heldout_chi2`."""
+    rh = problem.weighted_residual(fit.prediction, problem.heldout)
+    c = problem.row_scale(problem.heldout)
+    return rh / c if rh.size == c.size else rh
+
+
+def heldout_gain(problem: FitProblem, old: FitResult, new: FitResult) -> float:
+    """1 − √(χ²_new / χ²_old) of the held-out χ² (:func:`heldout_chi2`): the relative reduction
+    of the held-out residual's norm (for displacements alone, of its RMS). NaN without held-out
+    frames."""
+    a, b = heldout_chi2(problem, old), heldout_chi2(problem, new)
+    if not (math.isfinite(a) and a > 0 and math.isfinite(b)):
+        return math.nan
+    return 1.0 - math.sqrt(b / a)
+
+
+def _rms_change(old: FitResult, new: FitResult) -> str:
+    """'held-out RMS a → b µm, force c → d µN' for the reason strings."""
+    held = math.isfinite(old.rms_heldout_um) and math.isfinite(new.rms_heldout_um)
+    a, b = (old.rms_heldout_um, new.rms_heldout_um) if held else (old.rms_train_um, new.rms_train_um)
+    out = f"{'held-out' if held else 'training'} RMS {a:.4g} → {b:.4g} µm"
+    fa = old.force_rms_heldout_uN if held else old.force_rms_train_uN
+    fb = new.force_rms_heldout_uN if held else new.force_rms_train_uN
+    if fa is not None and fb is not None and math.isfinite(fa) and math.isfinite(fb):
+        out += f", force {fa:.3g} → {fb:.3g} µN"
+    return out
+
+
 def _at_bound(p: FreeParam, value: float, rel: float = 0.01) -> float | None:
     """The bound ``value`` sits at (within ``rel`` of the null-to-bound distance in θ), or None."""
     th, th0 = p.to_theta(value), p.to_theta(p.null)
@@ -458,10 +503,7 @@ def refit_with(problem: FitProblem, fit: FitResult, score: CandidateScore | list
         at_bound = {p.key: b for p in eparams if (b := _at_bound(p, new.values[p.key])) is not None
                     and not _physical_bound(p.key, b)}
     dbic = bic_delta(problem, fit, new)
-    if problem.heldout.any() and math.isfinite(fit.rms_heldout_um) and fit.rms_heldout_um > 0:
-        hgain = 1.0 - new.rms_heldout_um / fit.rms_heldout_um
-    else:
-        hgain = math.nan
+    hgain = heldout_gain(problem, fit, new)
     tgain = 1.0 - new.rms_train_um / fit.rms_train_um if fit.rms_train_um > 0 else 0.0
     z = _z_scores(new, eparams)
     reasons = []
@@ -469,10 +511,11 @@ def refit_with(problem: FitProblem, fit: FitResult, score: CandidateScore | list
         reasons.append(f"ΔBIC = {dbic:.1f} is not below −{opt.bic_threshold:g}")
     gain = hgain if math.isfinite(hgain) else tgain
     where = "held-out" if math.isfinite(hgain) else "training"
+    what = f"{where} χ² (displacements + force)" if math.isfinite(hgain) else f"{where} RMS"
     need = 1.0 - (1.0 - opt.min_heldout_gain) ** len(names)  # each added effect its share
     if not gain >= need:
-        reasons.append(f"{where} RMS changes by {-100 * gain:+.1f} % (need −{100 * need:.0f} % or better"
-                       + (f" for {len(names)} effects" if len(names) > 1 else "") + ")")
+        reasons.append(f"{what} changes by {-100 * gain:+.1f} % (need −{100 * need:.0f} % or better"
+                       + (f" for {len(names)} effects" if len(names) > 1 else "") + f"; {_rms_change(fit, new)})")
     for name in names:
         zs = {k: v for k, v in z.items() if k.split(".", 1)[0] == name}
         if not any(v >= opt.min_z for v in zs.values()):
@@ -494,7 +537,8 @@ def refit_with(problem: FitProblem, fit: FitResult, score: CandidateScore | list
         reasons.append("; ".join(parts) + f": not found — it absorbs misfit ({where} RMS "
                        f"{before:.4g} → {after:.4g} µm) instead of describing an effect")
     accepted = not reasons
-    reason = (f"accepted: ΔBIC = {dbic:.1f}, {where} RMS −{100 * gain:.1f} %" if accepted else "; ".join(reasons))
+    reason = (f"accepted: ΔBIC = {dbic:.1f}, {what} −{100 * gain:.1f} % ({_rms_change(fit, new)})" if accepted
+              else "; ".join(reasons))
     evidence = {n: t for n in names if (t := evidence_comparison(problem, n, new.values, new.sigma, new.prediction))}
     return RefitOutcome(names, new, dbic, hgain, tgain, z, accepted, reason, at_bound, widened, absorbed, evidence)
 
@@ -503,12 +547,13 @@ def better_than(problem: FitProblem, big: RefitOutcome, small: RefitOutcome, opt
     """Whether a joint refit ``big`` earns its extra effect over ``small`` (one of its members):
     the acceptance rule's ΔBIC and held-out gain measured from ``small``'s fit."""
     dbic = bic_delta(problem, small.fit, big.fit)
-    a, b = small.fit.rms_heldout_um, big.fit.rms_heldout_um
-    if not (problem.heldout.any() and math.isfinite(a) and a > 0):
+    gain = heldout_gain(problem, small.fit, big.fit)
+    what = "held-out χ²"
+    if not math.isfinite(gain):
         a, b = small.fit.rms_train_um, big.fit.rms_train_um
-    gain = 1.0 - b / a if a > 0 else 0.0
+        gain, what = (1.0 - b / a if a > 0 else 0.0), "training RMS"
     ok = dbic < -options.bic_threshold and gain >= options.min_heldout_gain
-    return ok, f"ΔBIC = {dbic:.1f} and RMS −{100 * gain:.1f} % against {small.effect} alone"
+    return ok, f"ΔBIC = {dbic:.1f} and {what} −{100 * gain:.1f} % against {small.effect} alone"
 
 
 def default_candidates(exclude=()) -> list[str]:

@@ -20,7 +20,8 @@ from ..rundir import RunData
 from .base import base_params_for, build_problem, decide_E, fit_base
 from .optimiser import FitResult
 from .options import DiagnoseOptions, FitOptions
-from .diagnose import better_than, contradiction, default_candidates, joint_gate, refit_with, score_candidates
+from .diagnose import (better_than, contradiction, default_candidates, heldout_residual, joint_gate, refit_with,
+                       score_candidates)
 from .library import FIT_EFFECTS
 from .problem import FitProblem
 
@@ -94,14 +95,6 @@ def _describe_effect(name: str, fit: FitResult) -> str:
     return f"{name}: {txt} [{unc}]"
 
 
-def _heldout_resid(problem, fit) -> np.ndarray:
-    """Held-out residual of ``fit`` with pure noise weights (displacements and pillar
-    deflections, each in units of its own noise)."""
-    rh = problem.weighted_residual(fit.prediction, problem.heldout)
-    c = problem.row_scale(problem.heldout)
-    return rh / c if rh.size == c.size else rh
-
-
 def _choose(problem, passing: list, z_tie: float = 2.0):
     """The passing refit to add: the lowest held-out χ² with pure noise weights (the held-out
     likelihood; not the held-out displacement RMS alone — a lever and a softer pillar give the
@@ -114,7 +107,7 @@ def _choose(problem, passing: list, z_tie: float = 2.0):
     one with more parameters."""
     if not problem.heldout.any():
         return min(passing, key=lambda r: r.delta_bic)
-    res = [_heldout_resid(problem, r.fit) for r in passing]
+    res = [heldout_residual(problem, r.fit) for r in passing]
     chi2 = [float(x @ x) for x in res]
     b = int(np.argmin(chi2))
     kappa = max(float(problem.noise.inflation), 1.0)

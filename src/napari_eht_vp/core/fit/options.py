@@ -188,7 +188,9 @@ class DiagnoseOptions(Params):
         current free parameters (else "not distinguishable").
     min_explained : share of ‖r‖² a candidate's linear step must explain to be refitted.
     bic_threshold : ΔBIC below −threshold to accept.
-    min_heldout_gain : relative held-out RMS reduction needed to accept.
+    min_heldout_gain : relative reduction of the held-out residual needed to accept: 1 − √(χ² ratio)
+        of the noise-weighted held-out χ² (displacements + pillar deflections; for displacements
+        alone the relative RMS reduction).
     min_z : at least one effect parameter this many σ from its null value.
     max_effects : stop after adding this many effects.
     max_nfev / max_nfev_effect_only : trust-region iterations of a full refit / of the first
