@@ -1,22 +1,23 @@
 """The closed loop on the real microbundle recording (issue 10 item 7; docs/real_data_loop).
 
 The movie is tracked as a user does (``eht-vp track --auto-roi --pillar-mask ... --pillar-stiffness
-2.677``). The documented run (``eht-vp loop``, every library effect a candidate, 3–7 min on 2 shared
-cores) adds ``contractility_field`` and ``transverse_expansion``; the lever (``attachment_height``)
-that matches the pillar force is refused there (held-out displacement gain under 10 %; with the
-held-out χ² rule of branch ``loop`` it enters jointly with the widening). Here, to keep the test to
-3–5 min, :func:`run_loop` runs with its defaults on the field and the widening (every search path
-measured adds both, jointly or one after the other: 1.482–1.498 µm held out), and the lever is then
-refitted on that model with :func:`refit_with` (the numbers the README gives for it). Tolerances
-come from the spread between those paths:
+2.677``). The documented run (``eht-vp loop``, every library effect a candidate, 4–9 min on 2 shared
+cores) adds ``contractility_field`` and ``transverse_expansion``; E, determined by the base fit
+(86 ± 12 kPa), is no longer separable from the tension once the field is in (± 80 %), so it is
+held where the base put it and the report says so. The lever (``attachment_height``) that matches
+the pillar force lowers the held-out χ² by 8.8 % there (the rule asks 10 %). Here, to keep the test
+to 3–5 min, :func:`run_loop` runs with its defaults on the field and the widening, and the lever
+is then refitted on that model with :func:`refit_with` (E rule included). Tolerances come from the
+spread between the search paths measured:
 
 * the data: predicting no motion 3.13 / 3.17 µm, noise floor ≈ 0.10 µm; the base 2.79 / 2.78 µm;
-* field + widening: held-out ≤ 1.56 µm (1.48–1.50), E inside its plausible range, the left part of
-  the tissue off (left two fifths ≤ 0.5× the mean active tension, right fifth ≥ 1.5×), the widening
-  of the right two-thirds at the force peaks (+2.0 % edge rows, +3.1 % rows 1–3) reproduced to within
-  0.5 percentage points where the base model gives +0.1 %;
-* + lever: held-out ≤ 1.56 µm (1.364–1.365), the pillar force within 1 µN RMS (0.944–0.948 µN held
-  out), the pillar deflection ratio (0.55) reproduced through h_R/h_L (1.37).
+* field + widening: held-out ≤ 1.56 µm (1.478–1.498), E not reported as fitted (held inside its
+  plausible range, the report saying why), the left part of the tissue off (left two fifths
+  ≤ 0.5× the mean active tension, right fifth ≥ 1.5×), the widening of the right two-thirds at the
+  force peaks (+2.0 % edge rows, +3.1 % rows 1–3) reproduced to within 0.5 percentage points where
+  the base model gives +0.1 %;
+* + lever: held-out ≤ 1.45 µm (1.366–1.372), the pillar force within 1 µN RMS held out (0.94–0.95
+  µN), the pillar deflection ratio (0.55) reproduced through h_R/h_L (1.37).
 """
 
 from __future__ import annotations
@@ -56,7 +57,7 @@ def _widening(problem, disp_um, peaks) -> dict:
 @pytest.fixture(scope="module")
 def real_loop(shared_data, tmp_path_factory):
     from napari_eht_vp.cli import main
-    from napari_eht_vp.core.fit import run_loop
+    from napari_eht_vp.core.fit import FitOptions, run_loop
     from napari_eht_vp.core.fit.diagnose import refit_with, score_candidates
     from napari_eht_vp.core.rundir import read_run
 
@@ -67,9 +68,12 @@ def real_loop(shared_data, tmp_path_factory):
     assert rc == 0
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        rep = run_loop(read_run(out), candidates=FOUND)
+        opt = FitOptions()
+        rep = run_loop(read_run(out), opt, candidates=FOUND)
         score = score_candidates(rep.problem, rep.final_fit, ["attachment_height"])[0]
-        lever = refit_with(rep.problem, rep.final_fit, score)
+        base = rep.base_fit
+        lever = refit_with(rep.problem, rep.final_fit, score, fit_options=opt,
+                           E_hold=(base.values["E_kPa"], "where the base model determined it"))
     return rep, lever
 
 
@@ -89,24 +93,29 @@ def test_real_recording_field_and_widening(real_loop):
     rep, _ = real_loop
     assert set(rep.effects_added) == set(FOUND), rep.verdict
     fit = rep.final_fit
-    # half of the old base's 3.12 um held out: measured 1.482 (this search) / 1.498 um (another path)
+    # half of the old base's 3.12 um held out: measured 1.478 (full search) / 1.482-1.498 um (other paths)
     assert rep.heldout_rms_after_um <= 1.56, rep.verdict
     assert rep.heldout_rms_after_um <= 0.56 * rep.heldout_rms_before_um  # measured 0.53-0.54
-    assert "E_kPa" not in (fit.held or {})
-    assert 1.0 <= fit.values["E_kPa"] <= 100.0  # measured 94 kPa
+    # the base determines E (86 +- 12 kPa); with the field it is loose (94 +- 76 kPa, or at the range top
+    # with the lever): not reported as fitted, held inside the plausible range, and the report says why
+    assert "E_kPa" in rep.base_fit.free and 60.0 < rep.base_fit.values["E_kPa"] < 100.0
+    assert "E_kPa" not in fit.free and "E_kPa" in fit.held, fit.held
+    assert "not separated" in fit.held["E_kPa"] or "not determined" in fit.held["E_kPa"]
+    assert "E is not determined" in rep.verdict
+    assert 1.0 <= fit.values["E_kPa"] <= 100.0
 
 
 def test_real_recording_lever_matches_the_force(real_loop):
     """The documented final model (field + lever + widening): the pillar force within 1 uN RMS."""
     rep, lever = real_loop
     fit = lever.fit
-    # measured 1.365 (here) / 1.364 um (full search); force 0.27 / 0.948 (0.944) uN fitted / held out,
-    # against 2.16 / 2.34 uN without the lever
+    # measured 1.372 (full search, step 3) / 1.366 um (E at the range top, held at 94 kPa); force 0.27 /
+    # 0.95 uN fitted / held out, against 2.17 / 2.34 uN without the lever
     assert fit.rms_heldout_um <= 1.45 and fit.rms_train_um <= 1.4
     assert fit.force_rms_train_uN <= 0.5 and fit.force_rms_heldout_uN <= 1.0
     assert fit.force_rms_heldout_uN < 0.5 * rep.final_fit.force_rms_heldout_uN
-    # E is confined to the plausible range (it sits at its top: the lever's mean height trades off with it)
-    assert 1.0 <= fit.values["E_kPa"] <= 100.0
+    # E is not fitted there either (held; the lever's common height trades with E) and stays in range
+    assert "E_kPa" not in fit.free and 1.0 <= fit.values["E_kPa"] <= 100.0
     # the part of the lever the data pin: h_R/h_L = 1.37 (1.36 with E allowed up to 1000 kPa)
     v = fit.values
     ratio = v["attachment_height.right"] / v["attachment_height.left"]

@@ -207,6 +207,51 @@ def decide_E(problem: FitProblem, fit: FitResult, options: FitOptions,
     return fit, why_held, sep, note
 
 
+def E_at_edge(fit: FitResult, options: FitOptions) -> str | None:
+    """Why a *fitted* E (free in ``fit``) is not determined, or None: it ends at an edge of the
+    plausible range [``E_min_kPa``, ``E_max_kPa``] (within 2 %, the rule of :func:`decide_E`),
+    where its σ means nothing. The loop applies it to every refit (:func:`hold_E`): an effect
+    can open a ridge with E — a lever on both pillars is a stiffer pair of pillars and trades
+    with E."""
+    if "E_kPa" not in fit.free:
+        return None
+    opt = options
+    E = float(fit.values["E_kPa"])
+    if E <= opt.E_min_kPa * 1.02 or E >= opt.E_max_kPa / 1.02:
+        edge = "top" if E >= opt.E_max_kPa / 1.02 else "bottom"
+        return (f"E ran to the {edge} of its plausible range [{opt.E_min_kPa:g}, {opt.E_max_kPa:g}] kPa ({E:.3g} kPa): "
+                "not determined by these data")
+    return None
+
+
+def E_loose(fit: FitResult, options: FitOptions) -> str | None:
+    """Why a *fitted* E is only loosely determined (1-σ in ln E above ``max_E_sigma``), or None."""
+    if "E_kPa" not in fit.free:
+        return None
+    E = float(fit.values["E_kPa"])
+    sE = fit.sigma.get("E_kPa", float("nan")) / E if E > 0 else float("nan")
+    if not sE <= options.max_E_sigma:
+        return (f"E = {E:.3g} ± {sE * E:.2g} kPa is uncertain by ±{100 * sE:.0f} % (more than the ±{100 * options.max_E_sigma:.0f} % "
+                "needed to count as measured): E is not separated from the active tension by these data")
+    return None
+
+
+def hold_E(problem: FitProblem, fit: FitResult, options: FitOptions, why: str, E_kPa: float | None = None,
+           source: str | None = None, max_nfev: int | None = None) -> FitResult:
+    """``fit`` refitted with E held (at ``E_kPa``, default the prior ``options.E_prior_kPa``;
+    ``source`` says where that value comes from) instead of free; the reason ``why`` goes into
+    ``held`` so that the report says E is not fitted."""
+    E0 = options.E_prior_kPa if E_kPa is None else float(E_kPa)
+    if source is None:
+        source = f"the prior ({'given' if options.E_kPa is not None else 'default; give --E-kPa from tension–strain data'})"
+    at = f"{E0:.3g} kPa, {source}"
+    free = [p for p in fit.params if p.key != "E_kPa"]
+    new = least_squares_fit(problem, free, dict(fit.values, E_kPa=E0), max_nfev=max_nfev or options.max_nfev)
+    new.held = {**getattr(fit, "held", {}), "E_kPa": f"{why}; held at {at}"}
+    new.notes = list(new.notes) + [f"{why}: E is held at {at}; the tension and the stiffness ratios are relative to it."]
+    return new
+
+
 def _start_row(name: str, start: dict, fit: FitResult | None, problem: FitProblem) -> dict:
     row = {"start": name, "E_kPa_start": float(start.get("E_kPa", float("nan"))),
            "gamma_start_uN_s_per_um": float(start["gamma_uN_s_per_um"]),

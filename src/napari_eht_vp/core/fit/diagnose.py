@@ -457,7 +457,8 @@ def _z_scores(new: FitResult, eparams: list[FreeParam]) -> dict:
 
 
 def refit_with(problem: FitProblem, fit: FitResult, score: CandidateScore | list[CandidateScore],
-               options: DiagnoseOptions | None = None, linear_values: dict | None = None) -> RefitOutcome:
+               options: DiagnoseOptions | None = None, linear_values: dict | None = None,
+               fit_options=None, E_hold: tuple | None = None) -> RefitOutcome:
     """Refit all free parameters of ``fit`` plus those of one candidate or several candidates
     jointly (started from ``linear_values``, default their joint linear estimate), and decide.
 
@@ -466,7 +467,13 @@ def refit_with(problem: FitProblem, fit: FitResult, score: CandidateScore | list
     σ from its null, no independent measurement contradicts it, and no effect parameter ends at
     a bound of its range — a parameter at a bound is widened once (range doubled in θ, within
     the model's limits) and refitted; if it is still there, the effect is reported as absorbing
-    misfit (``absorbed_um``), not found.
+    misfit (``absorbed_um``), not found. With ``fit_options`` (:class:`~.options.FitOptions`) the
+    same holds for a fitted E: a refit whose E ends at an edge of its plausible range
+    (:func:`~.base.E_at_edge`: the effect trades with E, e.g. a lever on both pillars) or is
+    uncertain by more than ``max_E_sigma`` (:func:`~.base.E_loose`) is redone with E held — at the
+    user's prior when one is given, else at ``E_hold`` = (value kPa, where it comes from: the last
+    fit that determined E) or the default prior — and judged on that; the reason is kept in
+    ``fit.held`` (the report says E is not determined).
     """
     opt = options or DiagnoseOptions()
     scores = [score] if isinstance(score, CandidateScore) else list(score)
@@ -502,6 +509,19 @@ def refit_with(problem: FitProblem, fit: FitResult, score: CandidateScore | list
             new = least_squares_fit(problem, list(fit.params) + eparams, new.values, max_nfev=opt.max_nfev)
         at_bound = {p.key: b for p in eparams if (b := _at_bound(p, new.values[p.key])) is not None
                     and not _physical_bound(p.key, b)}
+    # what ``fit`` held stays held (E at its prior) unless the refit freed it
+    new.held = {**{k: v for k, v in getattr(fit, "held", {}).items() if k not in new.free}, **new.held}
+    why_E = None
+    if fit_options is not None and "E_kPa" in new.free:
+        from .base import E_at_edge, E_loose, hold_E  # noqa: PLC0415
+
+        why_E = E_at_edge(new, fit_options) or E_loose(new, fit_options)
+        if why_E:
+            E_at, source = E_hold if E_hold is not None and fit_options.E_kPa is None else (None, None)
+            new = hold_E(problem, new, fit_options, f"with {' + '.join(names)}, {why_E}", E_kPa=E_at,
+                         source=source, max_nfev=opt.max_nfev)
+            at_bound = {p.key: b for p in eparams if (b := _at_bound(p, new.values[p.key])) is not None
+                        and not _physical_bound(p.key, b)}
     dbic = bic_delta(problem, fit, new)
     hgain = heldout_gain(problem, fit, new)
     tgain = 1.0 - new.rms_train_um / fit.rms_train_um if fit.rms_train_um > 0 else 0.0
@@ -539,6 +559,8 @@ def refit_with(problem: FitProblem, fit: FitResult, score: CandidateScore | list
     accepted = not reasons
     reason = (f"accepted: ΔBIC = {dbic:.1f}, {what} −{100 * gain:.1f} % ({_rms_change(fit, new)})" if accepted
               else "; ".join(reasons))
+    if why_E:
+        reason += f" [{new.held['E_kPa']}]"
     evidence = {n: t for n in names if (t := evidence_comparison(problem, n, new.values, new.sigma, new.prediction))}
     return RefitOutcome(names, new, dbic, hgain, tgain, z, accepted, reason, at_bound, widened, absorbed, evidence)
 
@@ -553,7 +575,7 @@ def better_than(problem: FitProblem, big: RefitOutcome, small: RefitOutcome, opt
         a, b = small.fit.rms_train_um, big.fit.rms_train_um
         gain, what = (1.0 - b / a if a > 0 else 0.0), "training RMS"
     ok = dbic < -options.bic_threshold and gain >= options.min_heldout_gain
-    return ok, f"ΔBIC = {dbic:.1f} and {what} −{100 * gain:.1f} % against {small.effect} alone"
+    return ok, f"ΔBIC = {dbic:.1f} and {what} changes by {-100 * gain:+.1f} % against {small.effect} alone"
 
 
 def default_candidates(exclude=()) -> list[str]:

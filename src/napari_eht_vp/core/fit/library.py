@@ -252,6 +252,10 @@ def _lever(v):
             parts.append(f"the tissue pulls on the {side} pillar at {h:.3g}× the height of its tracked top "
                          f"(tissue feels k/h³ = {1 / h**3:.3g}× the stiffness; the top deflects "
                          f"{(3 - h) / (2 * h):.3g}× as far as the attachment; force = k·δ of the top × {2 / (h * h * (3 - h)):.3g})")
+    hl, hr = v.get("left", 1.0), v.get("right", 1.0)
+    if len(parts) == 2:  # both below the top: a stiffer pair of pillars as well, which trades with E
+        parts.append(f"h_R/h_L = {hr / hl:.3g} (the part the pillar deflections pin; the common height trades "
+                     "with the tissue stiffness E, so it is relative to E)")
     return "; ".join(parts) or "tissue pulls at the pillar tops"
 
 

@@ -17,10 +17,10 @@ import time
 import numpy as np
 
 from ..rundir import RunData
-from .base import base_params_for, build_problem, decide_E, fit_base
+from .base import E_at_edge, E_loose, base_params_for, build_problem, decide_E, fit_base
 from .optimiser import FitResult
 from .options import DiagnoseOptions, FitOptions
-from .diagnose import (better_than, contradiction, default_candidates, heldout_residual, joint_gate, refit_with,
+from .diagnose import (better_than, contradiction, default_candidates, heldout_chi2, heldout_residual, joint_gate, refit_with,
                        score_candidates)
 from .library import FIT_EFFECTS
 from .problem import FitProblem
@@ -124,6 +124,16 @@ def _choose(problem, passing: list, z_tie: float = 2.0):
     return passing[min(pool, key=lambda i: (n_params(passing[i]), chi2[i]))]
 
 
+def _E_reference(fit: FitResult, fopt: FitOptions, what: str) -> tuple | None:
+    """(E kPa, where it comes from) when ``fit`` determined E (free, inside its range, σ within
+    ``max_E_sigma``): where a later refit that cannot determine E holds it (unless the user gave
+    a prior); None otherwise."""
+    if "E_kPa" not in fit.free or E_at_edge(fit, fopt) or E_loose(fit, fopt):
+        return None
+    E, sE = float(fit.values["E_kPa"]), float(fit.sigma.get("E_kPa", math.nan))
+    return E, f"where {what} determined it ({E:.3g} ± {sE:.2g} kPa)"
+
+
 def run_loop(run: RunData | None = None, fit_options: FitOptions | None = None, *,
              diagnose_options: DiagnoseOptions | None = None, candidates: list[str] | None = None,
              problem: FitProblem | None = None, model=None, progress=None) -> LoopReport:
@@ -153,6 +163,7 @@ def run_loop(run: RunData | None = None, fit_options: FitOptions | None = None, 
     not_dist: dict[str, str] = {}
     absorbed: dict[str, dict] = {}
     E_freed: list[str] = []
+    E_ref = _E_reference(base, fopt, "the base model")
     it = 0
     while True:
         ts = time.perf_counter()
@@ -183,7 +194,7 @@ def run_loop(run: RunData | None = None, fit_options: FitOptions | None = None, 
         refits = []
         for s in eligible[: dopt.n_refit]:
             say(f"refitting with {s.effect}")
-            refits.append(refit_with(problem, current, s, dopt))
+            refits.append(refit_with(problem, current, s, dopt, fit_options=fopt, E_hold=E_ref))
         singles = {r.effect: r for r in refits}
         joint, gates = [], []
         if room >= 2:
@@ -195,7 +206,8 @@ def run_loop(run: RunData | None = None, fit_options: FitOptions | None = None, 
                     gates.append({"effects": [x.effect for x in pair], "refitted": ok, "why": why})
                     if ok:
                         say(f"refitting with {pair[0].effect} + {pair[1].effect} jointly")
-                        joint.append(refit_with(problem, current, pair, dopt, linear_values=lin))
+                        joint.append(refit_with(problem, current, pair, dopt, linear_values=lin, fit_options=fopt,
+                                                E_hold=E_ref))
         for r in joint:  # a joint refit must earn each of its effects against the other alone
             if not r.accepted:
                 continue
@@ -204,26 +216,37 @@ def run_loop(run: RunData | None = None, fit_options: FitOptions | None = None, 
                 if other[0] not in singles:
                     sc = next(x for x in eligible if x.effect == other[0])
                     say(f"refitting with {sc.effect}")
-                    singles[sc.effect] = refit_with(problem, current, sc, dopt)
+                    singles[sc.effect] = refit_with(problem, current, sc, dopt, fit_options=fopt, E_hold=E_ref)
                     refits.append(singles[sc.effect])
                 ok, why = better_than(problem, r, singles[other[0]], dopt)
                 if not ok:
                     r.accepted = False
                     r.reason = f"{name} does not earn its place: {why}"
                     break
+            # and against the best accepted single effect outside the pair: two effects that
+            # together do as well as one other (a lever + an anchor for a softer pillar) do not
+            # earn the second one
+            rivals = [x for x in refits if x.accepted and len(x.effects) == 1 and x.effect not in r.effects]
+            if r.accepted and rivals:
+                rival = min(rivals, key=lambda x: heldout_chi2(problem, x.fit) if problem.heldout.any() else x.delta_bic)
+                ok, why = better_than(problem, r, rival, dopt)
+                if not ok:
+                    r.accepted = False
+                    r.reason = f"two effects do not earn their place against one: {why}"
         refits += joint
         for s in deferred:
             lin = FIT_EFFECTS[s.effect].refines
             lr = singles.get(lin)
             if lr is None:  # the cheap candidate first, even when it ranked below n_refit
                 say(f"refitting with {lin} (before {s.effect}, which refines it)")
-                lr = singles[lin] = refit_with(problem, current, next(x for x in eligible if x.effect == lin), dopt)
+                lr = singles[lin] = refit_with(problem, current, next(x for x in eligible if x.effect == lin), dopt,
+                                                 fit_options=fopt, E_hold=E_ref)
                 refits.append(lr)
             if lr.accepted:
                 s.note = (s.note + "; " if s.note else "") + f"refines {lin}: refitted once {lin} is in the model"
                 continue
             say(f"refitting with {s.effect} ({lin} alone was not accepted)")
-            refits.append(refit_with(problem, current, s, dopt))
+            refits.append(refit_with(problem, current, s, dopt, fit_options=fopt, E_hold=E_ref))
         for r in refits:
             if r.absorbed_um is None or not r.absorbed_um > 0:  # it did not even help
                 continue
@@ -235,19 +258,23 @@ def run_loop(run: RunData | None = None, fit_options: FitOptions | None = None, 
         if passing:
             best = _choose(problem, passing)
             chosen = best.effect
+            held_before = current.held.get("E_kPa")
             current = best.fit
             added.extend(best.effects)
             for e in best.effects:
                 not_dist.pop(e, None)
-            if "E_kPa" in base.held and "E_kPa" not in current.free and "pillar_k_uN_per_um" in problem.fixed:
+            if "E_kPa" in current.held and current.held["E_kPa"] != held_before:
+                say(f"E held: {current.held['E_kPa']}")  # this step's refit held it
+            elif "E_kPa" in current.held and "E_kPa" not in current.free and "pillar_k_uN_per_um" in problem.fixed:
                 # an effect can make E separable from the tension: held at a wrong prior, E's misfit
                 # would otherwise be absorbed by the next effects (levers, anchors) instead
                 E_param = [p for p in base_params_for(problem, current.values, fopt) if p.key == "E_kPa"]
                 freed, _why, _sep, note = decide_E(problem, current, fopt, list(current.params) + E_param)
-                if note:
+                if note and not E_at_edge(freed, fopt):
                     current = freed
                     E_freed.append(f"after {chosen}: {note}")
                     say(note)
+            E_ref = _E_reference(current, fopt, f"the model with {chosen}") or E_ref
             say(f"added {chosen}: RMS {current.rms_train_um:.4g} µm (train), {current.rms_heldout_um:.4g} µm (held out)")
         before = added if chosen is None else added[: len(added) - len(best.effects)]
         steps.append(LoopStep(it, list(before), scores, refits, chosen, current, time.perf_counter() - ts, gates))
@@ -258,10 +285,16 @@ def run_loop(run: RunData | None = None, fit_options: FitOptions | None = None, 
         verdict += ". No further significant effect."
     else:
         verdict = "no missing effect found"
-    if E_freed:
-        verdict += " " + " ".join(E_freed)
-    elif "E_kPa" in base.held and "E_kPa" not in current.free:
+    if "E_kPa" in base.held and "E_kPa" not in current.free and "E_kPa" not in current.held:
         current.held = {**current.held, "E_kPa": base.held["E_kPa"]}  # still held at the prior
+    if E_freed and "E_kPa" in current.free:
+        verdict += " " + " ".join(E_freed)
+    elif "E_kPa" in current.held and current.held["E_kPa"] != base.held.get("E_kPa"):  # an effect opened a ridge
+        verdict += ("" if verdict.endswith(".") else ".") + (
+            f" E is not determined: {current.held['E_kPa']}; the tension and the stiffness ratios are relative to it.")
+    loose = E_loose(current, fopt)
+    if loose:
+        verdict += ("" if verdict.endswith(".") else ".") + f" {loose}; read it as a range, not a measurement."
     floor = problem.noise.sigma_disp_um * math.sqrt(2.0)
     peak = max(problem.measured.peak_disp_um(), 1e-12)
     if current.rms_train_um > 2.0 * floor:

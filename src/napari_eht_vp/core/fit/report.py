@@ -254,7 +254,12 @@ def write_figures(obj, out: Path) -> list[Path]:
     vmax = float(max(rb.max(), ra.max(), 1e-12))
 
     # 1. residual maps
-    fig, axes = plt.subplots(2, 1, figsize=(8, 4.6), constrained_layout=True)
+    # size the panels to the tissue's aspect ratio (equal axes): a fixed figure left half of it empty
+    span = np.ptp(m.rest_um, axis=0) + 2.0 * max(float(np.ptp(m.rest_um, axis=0).max()) * 0.03, 1.0)
+    aspect = float(span[1] / max(span[0], 1e-9))
+    panel_h = float(np.clip(6.2 / aspect, 1.0, 3.4))
+    fig, axes = plt.subplots(2, 1, figsize=(min(panel_h * aspect, 6.2) + 1.8, 2 * panel_h + 0.9),
+                             constrained_layout=True)
     for ax, val, title in ((axes[0], rb, "base model"), (axes[1], ra, "final model")):
         sc = ax.scatter(m.rest_um[:, 1], m.rest_um[:, 0], c=val, cmap="magma", vmin=0, vmax=vmax, s=60)
         ax.set_title(f"RMS residual per node, {title} (overall {np.sqrt(np.mean(val**2)):.3g} µm)", fontsize=9)
