@@ -233,6 +233,17 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
+def _E_cell(fit: dict) -> str:
+    """E of a fit's dict for the summary table: '86.1 ± 12 (fitted)' or '86.1, held: why'."""
+    p = next((q for q in fit.get("parameters") or [] if q.get("name") == "E_kPa"), None)
+    if p is None or p.get("value") is None:
+        return ""
+    why = (fit.get("held") or {}).get("E_kPa")
+    if why:
+        return f"{_fmt(p['value'], 3)} — **not determined, held**: {why}"
+    return f"{_fmt(p['value'], 3)} ± {_fmt(p.get('sigma'), 2)} (fitted)"
+
+
 def write_figures(obj, out: Path) -> list[Path]:
     """Residual maps (before/after), measured vs simulated traces, residual patterns."""
     import matplotlib
@@ -370,6 +381,12 @@ def markdown(d: dict) -> str:
     L.append(f"| RMS residual, held-out frames (µm) | {_fmt(d['heldout_rms_before_um'])} | {_fmt(d['heldout_rms_after_um'])} |")
     if d.get("force_rms_before_uN") is not None:
         L.append(f"| RMS force residual, fitted frames (µN) | {_fmt(d['force_rms_before_uN'])} | {_fmt(d['force_rms_after_uN'])} |")
+    bf, ff = d.get("base_fit") or {}, d.get("final_fit") or {}
+    if bf.get("force_rms_heldout_uN") is not None and ff.get("force_rms_heldout_uN") is not None:
+        L.append(f"| RMS force residual, held-out frames (µN) | {_fmt(bf['force_rms_heldout_uN'])} | "
+                 f"{_fmt(ff['force_rms_heldout_uN'])} |")
+    if _E_cell(bf) or _E_cell(ff):
+        L.append(f"| tissue stiffness E (kPa) | {_E_cell(bf)} | {_E_cell(ff)} |")
     zm = d.get("zero_motion") or {}
     if zm.get("rms_train_um") is not None:
         L.append(f"| predicting no motion at all (µm, fitted / held out) | {_fmt(zm['rms_train_um'])} / "
