@@ -48,7 +48,7 @@ def test_long_tables_get_a_note_unless_all_sheets_are_asked_for(small_run, tmp_p
     wb = openpyxl.load_workbook(out, read_only=True)
     assert "tracks" not in wb.sheetnames and "force" in wb.sheetnames
     notes = [r[1] for r in wb["summary"].iter_rows(min_row=2, values_only=True) if r[0] == "note"]
-    assert any(n.startswith(f"tracks.csv: {n_tracks} rows, not copied") and "--all" in n for n in notes), notes
+    assert any(n.startswith(f"tracks.csv: {n_tracks} rows, not copied") and "all-sheets option" in n for n in notes), notes
     assert main(["xlsx", str(small_run), "--all", "--out", str(tmp_path / "all.xlsx")]) == 0
     wb = openpyxl.load_workbook(tmp_path / "all.xlsx", read_only=True)
     assert len(list(wb["tracks"].iter_rows(values_only=True))) == n_tracks + 1

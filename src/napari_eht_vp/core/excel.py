@@ -97,7 +97,8 @@ def write_summary_xlsx(folder, path=None, max_rows: int | None = XLSX_DEFAULT_MA
             continue
         if max_rows is not None and (n := _n_data_rows(p)) > max_rows:
             notes.append(f"{name}: {n} rows, not copied here (more than {max_rows}); open the CSV with "
-                         f"Data ▸ From Text/CSV, or write every sheet with 'eht-vp xlsx RUN_DIR --all'")
+                         f"Data ▸ From Text/CSV, or write every sheet with the eht-vp xlsx command and its all-sheets "
+                         f"option (Python: write_summary_xlsx(folder, max_rows=None))")
             continue
         s = wb.create_sheet(sheet)
         with open(p, newline="", encoding="utf-8") as fh:
