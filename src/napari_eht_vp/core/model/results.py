@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import MetadataError, require_positive
 from ..rundir import ForceTrace
 from ..tracks import Tracks
 
@@ -133,13 +133,15 @@ class SimResult:
 
         ``fps`` defaults to the output time base (which must then be uniform).
         """
-        if not (pixel_size_um and pixel_size_um > 0):
-            raise InputError("SimResult.to_tracks: pixel_size_um must be > 0 (µm per px).")
+        pixel_size_um = require_positive(pixel_size_um, param="pixel_size_um", what="pixel size (µm/px)",
+                                         needed_by="SimResult.to_tracks")
         if fps is None:
             dt = np.diff(self.time_s)
             if dt.size == 0 or not np.allclose(dt, dt[0], rtol=1e-6):
-                raise InputError("SimResult.to_tracks: pass fps (the output times are not uniformly spaced).")
+                raise MetadataError("SimResult.to_tracks needs the frame rate: the output times are not "
+                                    "uniformly spaced, so pass fps (frames/s).", param="fps")
             fps = 1.0 / float(dt[0])
+        fps = require_positive(fps, param="fps", what="frame rate (frames/s)", needed_by="SimResult.to_tracks")
         net = self.network
         return Tracks(
             positions_px=self.positions_um / float(pixel_size_um), track_id=net.node_id, row=net.row, col=net.col,
