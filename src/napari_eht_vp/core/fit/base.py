@@ -194,12 +194,9 @@ def decide_E(problem: FitProblem, fit: FitResult, options: FitOptions,
         fitE = least_squares_fit(problem, list(free_with_E), fit.values, max_nfev=opt.max_nfev)
         E = fitE.values["E_kPa"]
         sE2 = fitE.sigma.get("E_kPa", float("nan")) / E
-        if E <= opt.E_min_kPa * 1.02 or E >= opt.E_max_kPa / 1.02:
-            why_held = (f"E ran to the edge of the plausible range [{opt.E_min_kPa:g}, {opt.E_max_kPa:g}] kPa "
-                        f"({E:.3g} kPa) when freed: not determined by these data; held at the prior {prior}")
-        elif not sE2 <= opt.max_E_sigma:
-            why_held = (f"E fitted freely is {E:.3g} kPa but uncertain by ±{100 * sE2:.0f} % (ρ with the peak tension "
-                        f"{rho:+.3f}): not separable from the active tension; held at the prior {prior}")
+        why = E_at_edge(fitE, opt) or E_loose(fitE, opt)
+        if why:
+            why_held = f"freed, {why} (ρ with the peak tension {rho:+.3f}); held at the prior {prior}"
         elif fitE.chi2 <= fit.chi2:
             fit = fitE
             note = (f"E is separable from the active tension (±{100 * sE2:.0f} %, ρ = {rho:+.3f} with the "

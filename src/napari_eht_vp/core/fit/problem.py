@@ -206,6 +206,14 @@ class Beats:
         return {"peaks": self.peaks.tolist(), "onsets": self.onsets.tolist(), "rate_hz": self.rate_hz}
 
 
+def _last_at_or_below(s: np.ndarray, p: int, level: float) -> int:
+    """The last sample at or before ``p`` whose value is ≤ ``level`` (0 when there is none)."""
+    i = p
+    while i > 0 and s[i] > level:
+        i -= 1
+    return i
+
+
 def beat_frames(signal: np.ndarray, fps: float) -> Beats:
     """Beat frames of the fit (not :func:`napari_eht_vp.core.beats.detect_beats`, which measures
     per-beat metrics for the user): peaks (prominence ≥ 30 % of the range, ≥ 0.25 s apart) and onsets (10 % level) of a beat signal."""
@@ -220,13 +228,7 @@ def beat_frames(signal: np.ndarray, fps: float) -> Beats:
     if amp <= 0:
         return Beats(np.array([], int), np.array([], int), 0.0, 0.0)
     peaks, _ = find_peaks(s, prominence=0.3 * amp, distance=max(1, int(0.25 * fps)))
-    onsets = []
-    for p in peaks:
-        level = lo + 0.1 * (s[p] - lo)
-        i = p
-        while i > 0 and s[i] > level:
-            i -= 1
-        onsets.append(i)
+    onsets = [_last_at_or_below(s, p, lo + 0.1 * (s[p] - lo)) for p in peaks]
     # the rate from sub-frame times of each rising edge's half-amplitude crossing (linear
     # interpolation): integer peak frames are off by up to ± half a frame each, and with one
     # training beat the rate is not fitted — a 1-frame error in the period (2 % at 50 fps, 1 Hz)
@@ -234,9 +236,7 @@ def beat_frames(signal: np.ndarray, fps: float) -> Beats:
     times = []
     for p in peaks:
         level = lo + 0.5 * (s[p] - lo)
-        i = p
-        while i > 0 and s[i] > level:
-            i -= 1
+        i = _last_at_or_below(s, p, level)
         times.append(i + (level - s[i]) / (s[i + 1] - s[i]) if s[i] <= level < s[i + 1] else float(p))
     rate = float(fps / np.median(np.diff(times))) if peaks.size >= 2 else 0.0
     return Beats(np.asarray(peaks, int), np.asarray(onsets, int), rate, amp)
