@@ -66,3 +66,33 @@ def test_loop_cli_finds_drift(drift_run, tmp_path, capsys):
 def test_cli_errors_are_clear(tmp_path, capsys):
     assert main(["loop", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
     assert "no tracks.csv" in capsys.readouterr().err
+
+
+def test_fit_and_loop_read_their_options_from_a_session_and_flags_win(tmp_path, capsys):
+    """--session: the session's fit/diagnose entries (the E prior saved with the session) are the
+    options; a flag given on the command line wins over them (cheap: the options are built and
+    checked before the run folder is read)."""
+    from napari_eht_vp.cli import build_parser
+    from napari_eht_vp.cli.fit import _diagnose_options, _options
+    from napari_eht_vp.core.fit.options import DiagnoseOptions, FitOptions
+    from napari_eht_vp.core.session import Session
+
+    path = Session(fit=FitOptions(E_kPa=50.0, E_min_kPa=5.0, max_rows=4),
+                   diagnose=DiagnoseOptions(max_effects=1, alpha=0.01)).save(tmp_path / "s.json")
+    parse = build_parser().parse_args
+    sess = Session.load(path)
+    opts = _options(parse(["fit", "RUN", "--out", "o", "--session", str(path)]), sess)
+    assert (opts.E_kPa, opts.E_min_kPa, opts.max_rows, opts.max_cols) == (50.0, 5.0, 4, FitOptions().max_cols)
+    opts = _options(parse(["fit", "RUN", "--out", "o", "--session", str(path), "--E-kPa", "30", "--max-rows", "6"]),
+                    sess)
+    assert (opts.E_kPa, opts.E_min_kPa, opts.max_rows) == (30.0, 5.0, 6)  # the flags win, the rest stays
+    assert _options(parse(["fit", "RUN", "--out", "o"])) == FitOptions()  # no session: the defaults
+    args = parse(["loop", "RUN", "--out", "o", "--session", str(path), "--bic-threshold", "20"])
+    assert _diagnose_options(args, sess) == DiagnoseOptions(max_effects=1, alpha=0.01, bic_threshold=20.0)
+    # end to end: the session's prior 50 kPa meets the range of --E-range -> refused before any fitting
+    assert main(["fit", str(tmp_path), "--out", str(tmp_path / "o"), "--session", str(path), "--E-range", "1,20"]) == 2
+    err = capsys.readouterr().err
+    assert "E prior 50.0 kPa lies outside the plausible range [1.0, 20.0]" in err
+    cmds = next(a for a in build_parser()._actions if a.dest == "command").choices
+    for name in ("fit", "loop"):  # --help says that the flags win
+        assert "a flag given here wins over the session" in " ".join(cmds[name].format_help().split())

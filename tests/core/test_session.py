@@ -137,3 +137,49 @@ def test_model_params_takes_the_pillar_stiffness_from_pillars():
     mp = Session(model={"pillar_k_right_uN_per_um": 3.0}, pillars=PillarParams(stiffness_uN_per_um=1.7)).model_params()
     assert (mp.pillar_k_uN_per_um, mp.pillar_k_right) == (1.7, 1.7)  # pillars: the left value for both
     assert Session(model={"pillar_k_uN_per_um": 5.0}).model_params().pillar_k_uN_per_um == 5.0  # no pillar data
+
+
+def test_fit_and_loop_options_round_trip_complete(tmp_path):
+    """Session.fit / Session.diagnose: the user's E prior (and every other fit/loop option) travel
+    with the session, written complete like Session.model."""
+    from napari_eht_vp.core.fit.options import DiagnoseOptions, FitOptions
+
+    s = Session(fit={"E_kPa": 12.0, "E_min_kPa": 2.0, "heldout": "0.25"},
+                diagnose=DiagnoseOptions(max_effects=1, alpha=0.01))
+    assert s.fit == FitOptions(E_kPa=12.0, E_min_kPa=2.0, heldout=0.25)  # validated (the fraction parsed)
+    d = json.loads(s.save(tmp_path / "s.json").read_text())
+    assert d["fit"] == s.fit.to_dict() and d["fit"]["max_rows"] == FitOptions().max_rows  # complete
+    assert d["diagnose"] == s.diagnose.to_dict() and d["diagnose"]["bic_threshold"] == 10.0
+    s2 = Session.load(tmp_path / "s.json")
+    assert isinstance(s2.fit, FitOptions) and s2.fit == s.fit and s2.fit.E_prior_kPa == 12.0
+    assert isinstance(s2.diagnose, DiagnoseOptions) and s2.diagnose == s.diagnose
+    assert Session().fit is None and Session().diagnose is None  # null: the defaults
+    assert json.loads(Session().save(tmp_path / "d.json").read_text())["fit"] is None
+
+
+def test_sessions_without_fit_options_still_load(tmp_path):
+    """Files written before Session.fit/diagnose existed (version 1 and 2) load with them null; a
+    partial entry takes the defaults for the rest."""
+    from napari_eht_vp.core.fit.options import FitOptions
+
+    old = {"format": "napari-eht-vp session", "version": 2, "video": None, "fps": 30.0, "model": {"E_kPa": 7.5}}
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    s = Session.load(tmp_path / "old.json")
+    assert s.fit is None and s.diagnose is None and s.model.E_kPa == 7.5
+    (tmp_path / "v1.json").write_text(json.dumps({"version": 1, "fps": 25.0}))
+    assert Session.load(tmp_path / "v1.json").fit is None
+    (tmp_path / "part.json").write_text(json.dumps({"version": 2, "fit": {"E_kPa": 20.0}}))
+    assert Session.load(tmp_path / "part.json").fit == FitOptions(E_kPa=20.0)
+
+
+def test_bad_fit_and_loop_entries_are_refused_naming_the_field(tmp_path):
+    for entry, value, word, param in (("fit", {"E_kPa": -2.0}, "E_kPa", "fit.E_kPa"),
+                                      ("fit", {"E_kPa": 500.0}, "plausible range", "fit.E_kPa"),
+                                      ("diagnose", {"alpha": 3.0}, "alpha", "diagnose.alpha"),
+                                      ("diagnose", {"max_nfev": 0}, "max_nfev", "diagnose.max_nfev"),
+                                      ("fit", {"max_nfev": 0}, "max_nfev", "fit.max_nfev"),
+                                      ("fit", "12 kPa", "JSON object", "fit")):
+        (tmp_path / "f.json").write_text(json.dumps({"version": 2, entry: value}))
+        with pytest.raises(InputError, match=word) as e:
+            Session.load(tmp_path / "f.json")
+        assert e.value.param == param and "f.json" in str(e.value)

@@ -372,11 +372,13 @@ def test_params_validation_errors_point_at_their_field(make_napari_viewer):
         assert gui_message(e.value, fields).endswith("in 4. Fit.")  # the fit options' bare names too
 
 
-def test_the_session_file_holds_the_track_and_model_steps(make_napari_viewer, qtbot, textured_movie, tmp_path):
+def test_the_session_file_holds_the_track_model_and_fit_steps(make_napari_viewer, qtbot, textured_movie, tmp_path):
     """Session.model is a ModelParams: the GUI saves the Model step's parameters (and Track's flow
-    and beat settings) into the session and shows them again when the session is loaded."""
+    and beat settings, and 4. Fit's fit/loop options with the E prior) into the session and shows
+    them again when the session is loaded."""
     from napari_eht_vp._napari.widgets.workflow import WorkflowDock
     from napari_eht_vp.core.beats import BeatParams
+    from napari_eht_vp.core.fit.options import DiagnoseOptions, FitOptions
     from napari_eht_vp.core.flow import FlowParams
     from napari_eht_vp.core.model import ModelParams
     from napari_eht_vp.core.session import Session
@@ -393,14 +395,22 @@ def test_the_session_file_holds_the_track_and_model_steps(make_napari_viewer, qt
     dock.model.set_params(mp)
     dock.track.set_flow_params(FlowParams(method="dis", reference_frame=4))
     dock.track.beat_form.set_value(BeatParams(tissue_thickness_um=120.0))
+    dock.fit.fit_form.fields["E_kPa"].set(14.0)  # the user's E prior, typed into 4. Fit
+    dock.fit.fit_form.fields["max_rows"].set(5)
+    dock.fit.diag_form.fields["max_effects"].set(2)
     path = dock.setup.save_session(tmp_path / "s.json")
     s = Session.load(path)
     assert isinstance(s.model, ModelParams) and s.model.E_kPa == 7.5 and s.model.twitch.peak_kPa == 2.5
     assert s.flow.method == "dis" and s.flow.reference_frame == 4 and s.beats.tissue_thickness_um == 120.0
+    assert s.fit == FitOptions(E_kPa=14.0, max_rows=5) and s.diagnose == DiagnoseOptions(max_effects=2)
 
     dock.model.set_params(ModelParams())  # the forms move on ...
     dock.track.set_flow_params(FlowParams())
+    dock.fit.fit_form.set_value(FitOptions())
+    dock.fit.diag_form.set_value(DiagnoseOptions())
     dock.setup.load_session(path)  # ... and the session brings them back
     assert dock.model.params().E_kPa == 7.5 and dock.model.params().twitch.rate_hz == 1.5
     assert dock.track.flow_params().method == "dis" and dock.track.flow_params().reference_frame == 4
     assert dock.track.beat_form.value().tissue_thickness_um == 120.0
+    assert dock.fit.fit_form.value() == FitOptions(E_kPa=14.0, max_rows=5)
+    assert dock.fit.diag_form.value() == DiagnoseOptions(max_effects=2)

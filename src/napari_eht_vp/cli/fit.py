@@ -1,7 +1,9 @@
 """``eht-vp fit RUN_DIR --out DIR`` (base model) and ``eht-vp loop RUN_DIR --out DIR`` (closed loop).
 
 RUN_DIR is the output folder of ``eht-vp track`` or ``eht-vp simulate``. Both commands write
-``report.json``, ``report.md`` and PNG figures into ``--out``.
+``report.json``, ``report.md`` and PNG figures into ``--out``. ``--session S.json`` takes the
+options from a session file's ``fit`` / ``diagnose`` entries (:class:`FitOptions`,
+:class:`DiagnoseOptions`; e.g. the E prior set in napari's 4. Fit); flags given win over them.
 """
 
 from __future__ import annotations
@@ -13,24 +15,29 @@ import sys
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("run_dir", metavar="RUN_DIR", help="run folder written by 'eht-vp track' or 'eht-vp simulate'")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder for report.json, report.md and figures")
-    p.add_argument("--max-rows", type=int, default=8, help="subsample the VP grid to at most this many rows (default 8)")
-    p.add_argument("--max-cols", type=int, default=30, help="subsample the VP grid to at most this many columns (default 30)")
-    p.add_argument("--pillar-attachment", choices=("rim", "centre"), default="rim",
-                   help="attach the end connectors on the pillar-top rims measured by 'eht-vp track' (default) "
+    p.add_argument("--session", default=None, metavar="S.json",
+                   help="take the fit (and loop) settings from this session file's 'fit'/'diagnose' entries, "
+                        "e.g. one saved by the napari 4. Fit step or RUN_DIR/session.json; a flag given here "
+                        "wins over the session (each default below applies when neither sets it)")
+    p.add_argument("--max-rows", type=int, default=None, help="subsample the VP grid to at most this many rows (default 8)")
+    p.add_argument("--max-cols", type=int, default=None, help="subsample the VP grid to at most this many columns (default 30)")
+    p.add_argument("--pillar-attachment", choices=("rim", "centre"), default=None,
+                   help="attach the end connectors on the pillar-top rims measured by 'eht-vp track' (default: rim) "
                         "or at the pillar centres")
-    p.add_argument("--heldout", default="auto",
-                   help="'auto' (last beat, or last 25%% of frames with < 2 beats), 'none', or a fraction of frames")
-    p.add_argument("--active-tension", choices=("hill", "himces"), default="hill", dest="twitch_source",
+    p.add_argument("--heldout", default=None,
+                   help="'auto' (last beat, or last 25%% of frames with < 2 beats; default), 'none', or a fraction "
+                        "of frames")
+    p.add_argument("--active-tension", choices=("hill", "himces"), default=None, dest="twitch_source",
                    help="twitch shape: 'hill' (Hill rise/decay fitted, default) or 'himces' (the hiMCES hiPSC-CM "
                         "beat; amplitude, onset, rate and time stretch fitted)")
-    p.add_argument("--force-weight", default="balanced",
+    p.add_argument("--force-weight", default=None,
                    help="extra weight of the pillar-force block: 'balanced' = as much total weight as all "
                         "displacements together (default), 1 = pure noise weighting, or any positive number")
     p.add_argument("--E-kPa", dest="E_kPa", type=float, default=None, metavar="KPA",
                    help="prior value of the tissue's Young's modulus in kPa (e.g. from tension–strain data); E is held "
                         "there when the data cannot separate it from the active tension (default: 10 kPa, the "
                         "geometric mean of --E-range)")
-    p.add_argument("--E-range", dest="E_range", default="1,100", metavar="MIN,MAX",
+    p.add_argument("--E-range", dest="E_range", default=None, metavar="MIN,MAX",
                    help="plausible range of E in kPa (default 1,100); a fitted E is confined to it")
     p.add_argument("--no-figures", action="store_true", help="write report.json/report.md only")
     p.add_argument("--quiet", action="store_true", help="no progress messages")
@@ -52,24 +59,53 @@ def register(subparsers) -> None:
     _common(pl)
     pl.add_argument("--effects", default=None,
                     help="comma-separated candidate effects (default: all effects of the library)")
-    pl.add_argument("--max-effects", type=int, default=3, help="stop after adding this many effects (default 3)")
-    pl.add_argument("--bic-threshold", type=float, default=10.0, help="ΔBIC needed to accept an effect (default 10)")
-    pl.add_argument("--min-heldout-gain", type=float, default=0.10,
+    pl.add_argument("--max-effects", type=int, default=None, help="stop after adding this many effects (default 3)")
+    pl.add_argument("--bic-threshold", type=float, default=None, help="ΔBIC needed to accept an effect (default 10)")
+    pl.add_argument("--min-heldout-gain", type=float, default=None,
                     help="relative reduction of the held-out residual (noise-weighted displacements + force) needed to accept an effect (default 0.10)")
     pl.set_defaults(func=_run_loop)
 
 
-def _options(args):
+def _session(args):
+    """The session of ``--session`` (None without it)."""
+    from ..core.session import Session
+
+    return Session.load(args.session) if args.session else None
+
+
+def _options(args, session=None):
+    """:class:`FitOptions`: the session's ``fit`` (else the defaults) with the flags given applied."""
     from ..core.errors import InputError
     from ..core.fit.options import FitOptions
 
-    try:
-        lo, hi = (float(v) for v in str(args.E_range).split(","))
-    except ValueError:
-        raise InputError(f"--E-range must be two numbers MIN,MAX in kPa (e.g. 1,100), got {args.E_range!r}.") from None
-    return FitOptions(max_rows=args.max_rows, max_cols=args.max_cols, heldout=args.heldout,
-                      force_weight=args.force_weight, pillar_rim=args.pillar_attachment == "rim",
-                      twitch_source=args.twitch_source, E_kPa=args.E_kPa, E_min_kPa=lo, E_max_kPa=hi)
+    given = {name: getattr(args, name) for name in ("max_rows", "max_cols", "heldout", "force_weight",
+                                                     "twitch_source", "E_kPa")
+             if getattr(args, name) is not None}
+    if args.pillar_attachment is not None:
+        given["pillar_rim"] = args.pillar_attachment == "rim"
+    if args.E_range is not None:
+        try:
+            given["E_min_kPa"], given["E_max_kPa"] = (float(v) for v in str(args.E_range).split(","))
+        except ValueError:
+            raise InputError(f"--E-range must be two numbers MIN,MAX in kPa (e.g. 1,100), got {args.E_range!r}.") from None
+    base = session.fit if session is not None and session.fit is not None else FitOptions()
+    return base.replace(**given)
+
+
+def _diagnose_options(args, session=None):
+    """:class:`DiagnoseOptions`: the session's ``diagnose`` (else the defaults) with the flags given applied."""
+    from ..core.errors import InputError
+    from ..core.fit.options import DiagnoseOptions
+
+    given = {name: getattr(args, name) for name in ("max_effects", "bic_threshold", "min_heldout_gain")
+             if getattr(args, name) is not None}
+    base = session.diagnose if session is not None and session.diagnose is not None else DiagnoseOptions()
+    dopt = base.replace(**given)
+    if dopt.max_effects < 1:
+        where = "--max-effects" if "max_effects" in given else "the session's diagnose.max_effects"
+        raise InputError(f"{where} must be at least 1, got {dopt.max_effects} (for the base model alone use "
+                         "'eht-vp fit').")
+    return dopt
 
 
 def _base_summary(fit) -> list[str]:
@@ -89,14 +125,6 @@ def _base_summary(fit) -> list[str]:
     return out
 
 
-def _check_loop_args(args) -> None:
-    from ..core.errors import InputError
-
-    if args.max_effects < 1:
-        raise InputError(f"--max-effects must be at least 1, got {args.max_effects} (for the base model alone use "
-                         "'eht-vp fit').")
-
-
 def _read(args):
     """The run folder, after checking that --out can be written and that the run holds motion
     above its noise (before any fitting)."""
@@ -111,7 +139,7 @@ def _read(args):
 
 
 def _recorded(args, opts) -> dict:
-    return {**opts.to_dict(), "figures": not args.no_figures, "command": args.command}
+    return {**opts.to_dict(), "figures": not args.no_figures, "command": args.command, "session": args.session}
 
 
 def _say(args):
@@ -124,7 +152,7 @@ def _run_fit(args) -> int:
     from ..core.fit import fit_base
     from ..core.fit.report import write_report
 
-    opts = _options(args)
+    opts = _options(args, _session(args))
     run = _read(args)
     say = _say(args)
     if say:
@@ -143,7 +171,7 @@ def _run_fit(args) -> int:
 
 def _run_loop(args) -> int:
     from ..core.errors import InputError
-    from ..core.fit import DiagnoseOptions, run_loop
+    from ..core.fit import run_loop
     from ..core.fit.library import FIT_EFFECTS
     from ..core.fit.report import write_report
 
@@ -155,10 +183,9 @@ def _run_loop(args) -> int:
             raise InputError(f"--effects: unknown effect(s) {bad}; known: {sorted(FIT_EFFECTS)}.")
         if not cands:
             raise InputError("--effects: name at least one effect (or leave the flag out for all).")
-    _check_loop_args(args)
-    opts = _options(args)
-    dopt = DiagnoseOptions(max_effects=args.max_effects, bic_threshold=args.bic_threshold,
-                           min_heldout_gain=args.min_heldout_gain)
+    session = _session(args)
+    opts = _options(args, session)
+    dopt = _diagnose_options(args, session)
     run = _read(args)
     rep = run_loop(run, opts, diagnose_options=dopt, candidates=cands, progress=_say(args))
     path = write_report(rep, args.out, figures=not args.no_figures, run_dir=args.run_dir,

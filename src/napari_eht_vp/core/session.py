@@ -20,7 +20,9 @@ Format (``version`` 2)::
                   "method": "auto", "radius_px": 8.0},
       "flow": {"method": "tvl1", "mode": "reference", "reference_frame": null, ...},
       "beats": {"prominence": null, ...},
-      "model": null | {"E_kPa": 10.0, ...}  # ModelParams.to_dict() (null: the defaults)
+      "model": null | {"E_kPa": 10.0, ...}, # ModelParams.to_dict() (null: the defaults)
+      "fit": null | {"E_kPa": 12.0, "max_rows": 8, ...},   # FitOptions.to_dict() (null: the defaults)
+      "diagnose": null | {"max_effects": 3, ...}         # DiagnoseOptions.to_dict() (null: the defaults)
     }
 
 ``particles`` holds the VP positions at rest after manual edits (moved/added/removed
@@ -32,6 +34,13 @@ and ``grid``. Saving is atomic.
 loaded; written complete). Files from before it was typed (any version) may hold only some of
 its fields, e.g. ``{"E_kPa": 9.0}``: the others take their defaults. The pillar stiffness has
 one home, ``pillars``: :meth:`Session.model_params` gives the model with it filled in.
+
+``fit`` and ``diagnose`` are the options of the base fit and of the closed loop
+(:class:`~.fit.options.FitOptions`, :class:`~.fit.options.DiagnoseOptions`: the E prior and
+its plausible range, the held-out frames, the acceptance thresholds, ...), stored whole like
+``model`` (validated, written complete, null = the defaults; files without them load with
+null). ``eht-vp fit/loop --session`` and the GUI's 4. Fit read them; what the report used is
+also in report.json's ``options``.
 
 Paths: a relative ``video`` given to the session is relative to the *working directory*;
 :meth:`Session.save` stores it absolute plus relative to the session file, so
@@ -58,6 +67,7 @@ from .particles import GridParams, ParticleGrid
 from .pillars import PillarParams
 from .atomic import atomic_write_text
 from .model.params import ModelParams
+from .fit.options import DiagnoseOptions, FitOptions
 
 __all__ = ["Session", "SESSION_VERSION", "SESSION_FORMAT"]
 
@@ -83,6 +93,8 @@ class Session(Params):
     flow: FlowParams = dataclasses.field(default_factory=FlowParams)
     beats: BeatParams = dataclasses.field(default_factory=BeatParams)
     model: ModelParams | None = None
+    fit: FitOptions | None = None
+    diagnose: DiagnoseOptions | None = None
     version: int = SESSION_VERSION
     format: str = SESSION_FORMAT
 
@@ -104,8 +116,9 @@ class Session(Params):
             v = getattr(self, name)
             if v is not None and not (isinstance(v, (int, float)) and v > 0):
                 raise InputError(f"Session.{name} must be a positive number or null, got {v!r}.", param=name)
-        if self.model is not None:
-            self.model = _model_from(self.model)
+        for name, cls in (("model", ModelParams), ("fit", FitOptions), ("diagnose", DiagnoseOptions)):
+            if getattr(self, name) is not None:
+                setattr(self, name, _section_from(name, cls, getattr(self, name)))
 
     def model_params(self) -> ModelParams:
         """The model of this session (:class:`ModelParams`; the defaults when ``model`` is None)
@@ -182,18 +195,29 @@ class Session(Params):
         return s
 
 
-def _model_from(value) -> ModelParams:
-    """``Session.model`` as a :class:`ModelParams`: one as is, or a JSON object of its fields (older
-    files may give only some; the others take their defaults)."""
-    if isinstance(value, ModelParams):
+def _section_from(name: str, cls: type[Params], value) -> Params:
+    """``Session.<name>`` as a ``cls`` (:class:`ModelParams`, :class:`FitOptions`,
+    :class:`DiagnoseOptions`): one as is, or a JSON object of its fields (older files may give
+    only some; the others take their defaults). A refusal names the entry (``"model.E_kPa"``,
+    ``"fit.E_kPa"``)."""
+    if isinstance(value, cls):
         return value
     if not isinstance(value, dict):
-        raise InputError(f"Session.model must be ModelParams, a JSON object of its fields or null, "
-                         f"got {type(value).__name__}.", param="model")
+        raise InputError(f"Session.{name} must be {cls.__name__}, a JSON object of its fields or null, "
+                         f"got {type(value).__name__}.", param=name)
     try:
-        return ModelParams.from_dict(value)
+        return cls.from_dict(value)
     except InputError as exc:
-        raise InputError(f"Session.model: {exc}", param=exc.param or "model") from exc
+        raise InputError(f"Session.{name}: {exc}", param=_under(name, exc.param)) from exc
+
+
+def _under(name: str, param):
+    """``param`` (a str, a tuple of them, or None) as the param of session entry ``name``."""
+    if param is None:
+        return name
+    if not isinstance(param, str):
+        return tuple(_under(name, p) for p in param)
+    return param if param == name or param.startswith(name + ".") else f"{name}.{param}"
 
 
 def _resolve_video(session_path: Path, video: str | None, relative: str | None) -> str | None:

@@ -11,8 +11,8 @@ import numpy as np
 
 
 def state_to_session(state: dict):
-    """A ``Session`` from the Setup widget's :meth:`state` dict (``flow``/``model``/``beats``
-    optional: the Track and Model widgets add theirs)."""
+    """A ``Session`` from the Setup widget's :meth:`state` dict (``flow``/``beats``/``model``/``fit``/
+    ``diagnose`` optional: the Track, Model and Fit widgets add theirs)."""
     from ...core.pillars import PillarParams
     from ...core.session import Session
 
@@ -26,7 +26,7 @@ def state_to_session(state: dict):
         roi=None if state.get("roi") is None else np.asarray(state["roi"], float).tolist(),
         grid=state.get("grid"), pillars=pillars,
     )
-    for name in ("flow", "beats", "model"):
+    for name in ("flow", "beats", "model", "fit", "diagnose"):
         if state.get(name) is not None:
             kwargs[name] = state[name]  # Params objects or their dicts (Session validates both)
     session = Session(**kwargs)
@@ -51,6 +51,7 @@ def session_to_state(session) -> dict:
         "roi": None if session.roi is None else np.asarray(session.roi, float), "grid": session.grid,
         "particles": parts, "pillars": pillars, "pillar_params": pil.replace(left=None, right=None),
         "flow": session.flow, "beats": session.beats, "model": session.model,
+        "fit": session.fit, "diagnose": session.diagnose,
     }
 
 

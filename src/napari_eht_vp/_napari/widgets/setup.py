@@ -504,6 +504,7 @@ class SetupWidget(WorkflowWidget):
         sub = L.eht_meta(layer.metadata) if layer is not None else {}
         return {
             "flow": sub.get("flow_params"), "beats": sub.get("beat_params"), "model": sub.get("model_params"),
+            "fit": sub.get("fit_options"), "diagnose": sub.get("diagnose_options"),
             "video_path": sub.get("path"),
             "fps": fps, "pixel_size_um": px, "roi": self.roi(), "grid": self.grid_params(),
             "particles": parts, "pillars": pillars, "pillar_params": self.pillar_params(),
@@ -601,7 +602,8 @@ class SetupWidget(WorkflowWidget):
         layer = self.image_layer()
         if layer is not None:
             extra = {}
-            for key, name in (("flow", "flow_params"), ("beats", "beat_params"), ("model", "model_params")):
+            for key, name in (("flow", "flow_params"), ("beats", "beat_params"), ("model", "model_params"),
+                              ("fit", "fit_options"), ("diagnose", "diagnose_options")):
                 v = state.get(key)
                 if v is not None:
                     extra[name] = v.to_dict() if hasattr(v, "to_dict") else v

@@ -106,7 +106,8 @@ class WorkflowDock(QWidget):
         self.fit.params_ready.connect(self._params_to_model)
         # the session file holds every step's parameters: saved from the forms, shown in them when loaded
         self.setup.step_params.update(flow=self.track.flow_params, beats=self.track.beat_form.value,
-                                      model=self.model.params)
+                                      model=self.model.params, fit=self.fit.fit_form.value,
+                                      diagnose=self.fit.diag_form.value)
         self.setup.state_applied.connect(self._state_to_steps)
         self.track.runner.finished.connect(self._after_track)
         napari_viewer.layers.events.inserted.connect(self._on_inserted)
@@ -120,8 +121,9 @@ class WorkflowDock(QWidget):
         self.tabs.setCurrentWidget(self.model)
 
     def _state_to_steps(self, state: dict):
-        """A loaded session's flow, beat and model parameters fill 2. Track and 3. Model."""
+        """A loaded session's flow, beat, model and fit/loop options fill 2. Track, 3. Model and 4. Fit."""
         from ...core.beats import BeatParams
+        from ...core.fit.options import DiagnoseOptions, FitOptions
         from ...core.flow import FlowParams
         from ...core.model import ModelParams
 
@@ -131,6 +133,10 @@ class WorkflowDock(QWidget):
             self.track.beat_form.set_value(BeatParams.from_dict(state["beats"]))
         if state.get("model") is not None:
             self.model.set_params(ModelParams.from_dict(state["model"]), "the session")
+        if state.get("fit") is not None:
+            self.fit.fit_form.set_value(FitOptions.from_dict(state["fit"]))
+        if state.get("diagnose") is not None:
+            self.fit.diag_form.set_value(DiagnoseOptions.from_dict(state["diagnose"]))
 
     def _after_track(self, state):
         if state == "done" and self.track.tracks is not None:
