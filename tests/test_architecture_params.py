@@ -98,7 +98,8 @@ def _errors() -> tuple:
 def test_the_probes_cover_every_params_class():
     names = {c.__name__ for c in _params_classes()}
     assert {"ModelParams", "SyntheticParams", "HimcesSettings", "MovieParams", "HillTwitch", "GridParams",
-            "PillarParams", "FlowParams", "TVL1Params", "BeatParams", "FitOptions", "Session"} <= names
+            "PillarParams", "FlowParams", "TVL1Params", "BeatParams", "FitOptions", "DiagnoseOptions",
+            "Session"} <= names
     refused = {c for c, *_ in _errors()}
     assert refused == names - NO_PROBES, f"no invalid value found for {sorted(names - NO_PROBES - refused)}"
     assert len(_errors()) >= 150
@@ -149,6 +150,39 @@ def test_param_prefix_is_the_session_and_gui_section():
     with pytest.raises(InputError) as e:
         PillarParams(radius_px=0.5).validate()
     assert e.value.param == "pillars.radius_px"  # core/pillars.py's disc radius (was without param)
+
+
+def test_fit_and_loop_option_errors_name_their_form():
+    """FitOptions and DiagnoseOptions share field names (max_nfev) and live in one GUI step: their
+    errors carry "fit.<field>" / "diagnose.<field>" (the Session entry and the GUI form section)."""
+    from napari_eht_vp.cli import build_parser
+    from napari_eht_vp.core.fit.options import DiagnoseOptions, FitOptions
+    from napari_eht_vp.core.session import Session
+
+    assert (FitOptions.param_prefix, DiagnoseOptions.param_prefix) == ("fit", "diagnose")
+    assert {"fit", "diagnose"} <= {f.name for f in dataclasses.fields(Session)}
+    probed = [(cls, name, exc) for cls, name, _, exc in _errors() if cls in ("FitOptions", "DiagnoseOptions")]
+    assert len(probed) >= 40 and {c for c, *_ in probed} == {"FitOptions", "DiagnoseOptions"}
+    for cls, name, exc in probed:
+        prefix = "fit" if cls == "FitOptions" else "diagnose"
+        params = (exc.param,) if isinstance(exc.param, str) else tuple(exc.param)
+        assert f"{prefix}.{name}" in params, (cls, name, exc.param)
+    with pytest.raises(InputError) as fe:
+        FitOptions(max_nfev=0)
+    with pytest.raises(InputError) as de:
+        DiagnoseOptions(max_nfev=0)
+    assert (fe.value.param, de.value.param) == ("fit.max_nfev", "diagnose.max_nfev")  # one name, two fields
+    with pytest.raises(InputError) as e:
+        FitOptions.from_dict({"E_kPa": 5.0, "colour": "red"})
+    assert e.value.param == "fit.colour"
+    cmds = next(a for a in build_parser()._actions if a.dest == "command").choices
+    with pytest.raises(InputError) as e:
+        FitOptions(E_kPa=500.0)
+    assert cli_message(e.value, cmds["loop"]).endswith("Use --E-kPa / --E-range.")
+    assert cli_message(de.value, cmds["loop"]).endswith("Use --session.")  # no flag: the session's entry
+    with pytest.raises(InputError) as e:
+        DiagnoseOptions(bic_threshold=-1.0)
+    assert cli_message(e.value, cmds["loop"]).endswith("Use --bic-threshold.")
 
 
 def test_prefix_keys_of_the_front_end_tables():

@@ -176,4 +176,4 @@ def test_fit_tab_speaks_plain_words_and_folds_solver_settings(make_napari_viewer
         w.fit_form.value()
     msg = str(err.value)
     assert "“lowest plausible stiffness E (kPa)”/“highest plausible stiffness E (kPa)”" in msg, msg
-    assert "_kPa" not in msg and err.value.param == "E_kPa"
+    assert "_kPa" not in msg and err.value.param == "fit.E_kPa"  # the form section: fit.

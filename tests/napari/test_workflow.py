@@ -366,10 +366,18 @@ def test_params_validation_errors_point_at_their_field(make_napari_viewer):
         assert label.endswith(f"in {where}") and gui_message(e.value, fields).endswith(f"set {label}.")
     from napari_eht_vp.core.fit.options import DiagnoseOptions, FitOptions
 
-    for make in (lambda: DiagnoseOptions(alpha=2.0), lambda: FitOptions(heldout=5.0)):
+    # FitOptions / DiagnoseOptions share field names (max_nfev): "fit." / "diagnose." tell the forms apart
+    for make, form in ((lambda: DiagnoseOptions(alpha=2.0), dock.fit.diag_form),
+                       (lambda: FitOptions(heldout=5.0), dock.fit.fit_form),
+                       (lambda: FitOptions(max_nfev=0), dock.fit.fit_form),
+                       (lambda: DiagnoseOptions(max_nfev=0), dock.fit.diag_form)):
         with pytest.raises(InputError) as e:
             make()
-        assert gui_message(e.value, fields).endswith("in 4. Fit.")  # the fit options' bare names too
+        label = fields[e.value.param]
+        name = e.value.param.rpartition(".")[2]
+        assert label.startswith(f"“{form.fields[name].label}”") and label.endswith("in 4. Fit")
+        assert gui_message(e.value, fields).endswith(f"set {label}.")
+    assert fields["fit.max_nfev"] != fields["diagnose.max_nfev"]
 
 
 def test_the_session_file_holds_the_track_model_and_fit_steps(make_napari_viewer, qtbot, textured_movie, tmp_path):

@@ -104,7 +104,7 @@ def _diagnose_options(args, session=None):
     if dopt.max_effects < 1:
         where = "--max-effects" if "max_effects" in given else "the session's diagnose.max_effects"
         raise InputError(f"{where} must be at least 1, got {dopt.max_effects} (for the base model alone use "
-                         "'eht-vp fit').")
+                         "'eht-vp fit').", param=dopt.param_of("max_effects"))
     return dopt
 
 

@@ -317,6 +317,7 @@ class ParamsForm(QWidget):
         if type(exc) is not InputError:
             return exc
         params = exc.param if isinstance(exc.param, (tuple, list)) else (exc.param,)
+        params = {str(p).rpartition(".")[2] for p in params if p is not None}  # "diagnose.alpha" -> "alpha"
 
         def label(m):
             name = m[0]

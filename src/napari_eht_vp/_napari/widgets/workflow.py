@@ -95,9 +95,6 @@ class WorkflowDock(QWidget):
                  **form_fields(self.model.form, "model", "3. Model"),
                  **form_fields(self.fit.fit_form, "fit", "4. Fit"),
                  **form_fields(self.fit.diag_form, "diagnose", "4. Fit")}
-        # FitOptions / DiagnoseOptions errors name their fields without a section ("alpha", "heldout")
-        names.update({k.split(".", 1)[1]: v for k, v in names.items()
-                      if k.startswith(("fit.", "diagnose.")) and k.split(".", 1)[1] not in names})
         for step in (self.setup, self.track, self.model, self.fit):
             step.runner.fields.update(names)
         self.track.gain_changed.connect(self.model.draw_nodes)

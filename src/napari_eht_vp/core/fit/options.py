@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import ClassVar
 
 from ..errors import InputError
 from ..params import Params, ui
@@ -14,23 +15,36 @@ from ..params import Params, ui
 __all__ = ["FitOptions", "DiagnoseOptions"]
 
 
-def _positive_int_or_none(name: str, v, minimum: int = 1) -> None:
-    if v is None:
+# The checks take the options object: a refusal carries ``param=obj.param_of(name)``
+# ("fit.max_nfev", "diagnose.max_nfev"), so that a front end points at the right form's field.
+
+def _int_at_least(obj: Params, name: str, minimum: int = 1, allow_none: bool = False) -> None:
+    v = getattr(obj, name)
+    if v is None and allow_none:
         return
     if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
-        raise InputError(f"{name} must be an integer ≥ {minimum} or None (all), got {v!r}.", param=name)
+        also = " or None (all)" if allow_none else ""
+        raise InputError(f"{name} must be an integer ≥ {minimum}{also}, got {v!r}.", param=obj.param_of(name))
 
 
-def _positive(name: str, v, allow_none: bool = False) -> None:
+def _positive(obj: Params, name: str, allow_none: bool = False) -> None:
+    v = getattr(obj, name)
     if v is None and allow_none:
         return
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not v > 0:
-        raise InputError(f"{name} must be a positive number, got {v!r}.", param=name)
+        raise InputError(f"{name} must be a positive number, got {v!r}.", param=obj.param_of(name))
 
 
-def _fraction(name: str, v, lo: float = 0.0, hi: float = 1.0) -> None:
+def _in_range(obj: Params, name: str, lo: float = 0.0, hi: float = 1.0) -> None:
+    v = getattr(obj, name)
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
-        raise InputError(f"{name} must be a number in [{lo:g}, {hi:g}], got {v!r}.", param=name)
+        raise InputError(f"{name} must be a number in [{lo:g}, {hi:g}], got {v!r}.", param=obj.param_of(name))
+
+
+def _boolean(obj: Params, name: str) -> None:
+    v = getattr(obj, name)
+    if not isinstance(v, bool):
+        raise InputError(f"{name} must be true or false, got {v!r}.", param=obj.param_of(name))
 
 
 @dataclasses.dataclass
@@ -123,52 +137,51 @@ class FitOptions(Params):
                                  "hiMCES hiPSC cardiomyocyte model, with its amplitude, onset, rate and duration "
                                  "fitted.")
 
+    param_prefix: ClassVar[str] = "fit"
+
     def __post_init__(self):
-        _positive_int_or_none("max_rows", self.max_rows, 2)
-        _positive_int_or_none("max_cols", self.max_cols, 2)
+        p = self.param_of
+        _int_at_least(self, "max_rows", 2, allow_none=True)
+        _int_at_least(self, "max_cols", 2, allow_none=True)
         h = self.heldout
         if isinstance(h, str):
             if h not in ("auto", "none"):
                 try:
                     self.heldout = h = float(h)
                 except ValueError:
-                    raise InputError(f"heldout must be 'auto', 'none' or a fraction in (0, 0.9), got {h!r}.", param="heldout") from None
+                    raise InputError(f"heldout must be 'auto', 'none' or a fraction in (0, 0.9), got {h!r}.",
+                                     param=p("heldout")) from None
         if not isinstance(h, str) and not (isinstance(h, (int, float)) and not isinstance(h, bool)
                                            and (h == 0 or 0 < h < 0.9)):
-            raise InputError(f"heldout must be 'auto', 'none' or a fraction in (0, 0.9), got {h!r}.", param="heldout")
-        if not isinstance(self.fit_hill, bool):
-            raise InputError(f"fit_hill must be true or false, got {self.fit_hill!r}.", param="fit_hill")
-        _positive_int_or_none("max_nfev", self.max_nfev, 1)
-        if self.max_nfev is None:
-            raise InputError("max_nfev must be an integer ≥ 1.", param="max_nfev")
-        _positive("E_kPa", self.E_kPa, allow_none=True)
-        _positive("E_min_kPa", self.E_min_kPa)
-        _positive("E_max_kPa", self.E_max_kPa)
+            raise InputError(f"heldout must be 'auto', 'none' or a fraction in (0, 0.9), got {h!r}.",
+                             param=p("heldout"))
+        _boolean(self, "fit_hill")
+        _int_at_least(self, "max_nfev", 1)
+        _positive(self, "E_kPa", allow_none=True)
+        _positive(self, "E_min_kPa")
+        _positive(self, "E_max_kPa")
         if not self.E_min_kPa < self.E_max_kPa:
             raise InputError(f"E_min_kPa ({self.E_min_kPa}) must be below E_max_kPa ({self.E_max_kPa}).",
-                             param=("E_min_kPa", "E_max_kPa"))
+                             param=(p("E_min_kPa"), p("E_max_kPa")))
         if self.E_kPa is not None and not self.E_min_kPa <= self.E_kPa <= self.E_max_kPa:
             raise InputError(f"the E prior {self.E_kPa} kPa lies outside the plausible range [{self.E_min_kPa}, "
-                             f"{self.E_max_kPa}] kPa; widen E_min_kPa/E_max_kPa if it is right.", param="E_kPa")
-        _positive("max_E_sigma", self.max_E_sigma)
-        if not isinstance(self.multistart, bool):
-            raise InputError(f"multistart must be true or false, got {self.multistart!r}.", param="multistart")
-        _positive_int_or_none("start_nfev", self.start_nfev, 1)
-        if self.start_nfev is None:
-            raise InputError("start_nfev must be an integer ≥ 1.", param="start_nfev")
+                             f"{self.E_max_kPa}] kPa; widen E_min_kPa/E_max_kPa if it is right.", param=p("E_kPa"))
+        _positive(self, "max_E_sigma")
+        _boolean(self, "multistart")
+        _int_at_least(self, "start_nfev", 1)
         fw = self.force_weight
         if isinstance(fw, str) and fw != "balanced":
             try:
                 self.force_weight = fw = float(fw)
             except ValueError:
-                raise InputError(f"force_weight must be a positive number or 'balanced', got {fw!r}.", param="force_weight") from None
+                raise InputError(f"force_weight must be a positive number or 'balanced', got {fw!r}.",
+                                 param=p("force_weight")) from None
         if fw != "balanced":
-            _positive("force_weight", fw)
-        if not isinstance(self.pillar_rim, bool):
-            raise InputError(f"pillar_rim must be true or false, got {self.pillar_rim!r}.", param="pillar_rim")
+            _positive(self, "force_weight")
+        _boolean(self, "pillar_rim")
         if self.twitch_source not in ("hill", "himces"):
-            raise InputError(f"twitch_source must be 'hill' or 'himces', got {self.twitch_source!r}.", param="twitch_source")
-
+            raise InputError(f"twitch_source must be 'hill' or 'himces', got {self.twitch_source!r}.",
+                             param=p("twitch_source"))
 
     @property
     def E_prior_kPa(self) -> float:
@@ -233,22 +246,18 @@ class DiagnoseOptions(Params):
                                    help="Iterations of the first stage, which fits only the new effect's own "
                                         "parameters before everything is refitted.")
 
+    param_prefix: ClassVar[str] = "diagnose"
+
     def __post_init__(self):
         for name in ("n_refit", "max_nfev", "max_nfev_effect_only"):
-            _positive_int_or_none(name, getattr(self, name), 1)
-            if getattr(self, name) is None:
-                raise InputError(f"{name} must be an integer ≥ 1.", param=name)
-        _positive_int_or_none("max_effects", self.max_effects, 0)
-        _positive_int_or_none("n_joint", self.n_joint, 0)
-        if self.n_joint is None:
-            raise InputError("n_joint must be an integer ≥ 0.", param="n_joint")
-        if self.max_effects is None:
-            raise InputError("max_effects must be an integer ≥ 0.", param="max_effects")
-        _fraction("alpha", self.alpha, 0.0, 1.0)
-        _fraction("min_remaining", self.min_remaining)
-        _fraction("min_explained", self.min_explained)
-        _fraction("min_heldout_gain", self.min_heldout_gain, -1.0, 1.0)
+            _int_at_least(self, name, 1)
+        _int_at_least(self, "max_effects", 0)
+        _int_at_least(self, "n_joint", 0)
+        _in_range(self, "alpha", 0.0, 1.0)
+        _in_range(self, "min_remaining")
+        _in_range(self, "min_explained")
+        _in_range(self, "min_heldout_gain", -1.0, 1.0)
         for name in ("bic_threshold", "min_z"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise InputError(f"{name} must be a number ≥ 0, got {v!r}.", param=name)
+                raise InputError(f"{name} must be a number ≥ 0, got {v!r}.", param=self.param_of(name))
