@@ -256,3 +256,65 @@ def test_every_params_class_round_trips_through_json():
         assert cls.from_dict(json.loads(text)) == obj, cls.__name__
         with pytest.raises(InputError, match="unknown parameter"):
             cls.from_dict({**json.loads(text), "no_such_field": 1})
+
+
+def test_model_effect_and_network_refusals_carry_their_param():
+    """ModelParams.effects (model/effects.py), the network's inputs (model/network.py) and the
+    explicit integrator's step (StabilityWarning): a refused user value names its entry."""
+    import numpy as np
+
+    from napari_eht_vp.cli import build_parser
+    from napari_eht_vp.core.errors import StabilityWarning
+    from napari_eht_vp.core.model import EFFECTS, ModelParams, Network, simulate, stable_dt_explicit
+
+    def refused(make):
+        with pytest.raises(InputError) as e:
+            make()
+        return e.value
+
+    # every scalar effect parameter, probed from its own range: below it, above it, NaN, a word
+    n = 0
+    for name, spec in EFFECTS.items():
+        for p, ps in spec.parameters.items():
+            bad = [math.nan, "word"] + ([ps.lower - 1.0] if ps.lower is not None else []) + \
+                ([ps.upper + 1.0] if ps.upper is not None else [])
+            for v in bad:
+                e = refused(lambda: ModelParams(effects={name: {p: v}}))
+                assert e.param == f"model.effects.{name}.{p}", (name, p, v, e.param)
+                n += 1
+        for p in spec.extras:  # generator extras: a value of the wrong kind is an InputError too
+            e = refused(lambda: ModelParams(effects={name: {p: "word"}}))
+            assert e.param == f"model.effects.{name}.{p}", (name, p, e.param)
+            n += 1
+    assert n >= 80  # 82 at 2026-12-16: 15 effects
+    assert refused(lambda: ModelParams(effects={"no_such_effect": {}})).param == "model.effects.no_such_effect"
+    e = refused(lambda: ModelParams(effects={"anisotropy": {"colour": 1.0}}))
+    assert e.param == "model.effects.anisotropy.colour"
+    assert refused(lambda: ModelParams(effects=[1, 2])).param == "model.effects"
+    cmds = next(a for a in build_parser()._actions if a.dest == "command").choices
+    assert cli_message(e, cmds["simulate"]).endswith("Use --params.")
+
+    # the network: the particles, the pillars, Network.rectangular's arguments (eht-vp simulate's flags)
+    assert refused(lambda: Network.rectangular(0, 3, 100.0, 50.0)).param == ("rows", "cols")
+    assert cli_message(refused(lambda: Network.rectangular(0, 3, 100.0, 50.0)),
+                       cmds["simulate"]).endswith("Use --rows / --cols.")
+    assert refused(lambda: Network.rectangular(2, 3, -1.0, 50.0)).param == ("length_um", "width_um")
+    assert refused(lambda: Network.rectangular(2, 3, 100.0, 50.0, pillar_gap_um=50.0)).param == "pillar_gap_um"
+    pos = np.array([[0.0, 0.0], [0.0, 10.0], [np.nan, 20.0]])
+    grid = dict(row=[0, 0, 0], col=[0, 1, 2], pillar_left_um=(0.0, -10.0), pillar_right_um=(0.0, 30.0))
+    assert refused(lambda: Network.from_grid(pos, **grid)).param == "particles"
+    assert refused(lambda: Network.from_grid(pos[:2], row=[0, 0], col=[0, 1])).param == "pillars"
+    pos[2, 0] = 0.0
+    assert refused(lambda: Network.from_grid(pos, **{**grid, "col": [0, 1, 1]})).param == "particles"
+    assert refused(lambda: Network.from_grid(pos, **grid, pillar_radius_um=30.0)).param == "pillar_radius_um"
+    assert "particles" in refused(lambda: Network.from_grid(pos, **grid, pillar_radius_um=10.5)).param
+
+    # the explicit integrator near its stability limit warns with the step's param
+    net = Network.rectangular(2, 3, 200.0, 60.0)
+    mp = ModelParams(integrator="explicit")
+    dt = 0.9 * stable_dt_explicit(net, mp)
+    with pytest.warns(StabilityWarning) as w:
+        simulate(net, mp.replace(dt_s=dt), np.arange(3) * dt)
+    assert {x.message.param for x in w if isinstance(x.message, StabilityWarning)} == {"model.dt_s"}
+    assert refused(lambda: simulate(net, mp.replace(dt_s=3 * dt), np.arange(3) * 3 * dt)).param == \
+        ("model.dt_s", "model.integrator")

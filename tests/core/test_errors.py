@@ -94,7 +94,10 @@ def test_every_literal_param_has_a_cli_entry():
                     if kw.arg == "param" and isinstance(kw.value, ast.Constant) and isinstance(kw.value.value, str):
                         params.add(kw.value.value)
     assert {"fps", "pixel_size_um", "roi", "video"} <= params  # the scan works
-    missing = sorted(params - set(PARAM_FLAGS) - set(PARAMS_WITHOUT_FLAG))
+    from napari_eht_vp.core.errors import control_of
+
+    # an own key or the nearest "prefix." key ("model." for "model.dt_s"), as the front ends look them up
+    missing = sorted(p for p in params if not control_of({**PARAM_FLAGS, **PARAMS_WITHOUT_FLAG}, p))
     assert missing == [], f"add these params to cli/_errors.py PARAM_FLAGS (or PARAMS_WITHOUT_FLAG): {missing}"
 
 

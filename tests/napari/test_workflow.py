@@ -357,6 +357,7 @@ def test_params_validation_errors_point_at_their_field(make_napari_viewer):
     fields = dock.model.runner.fields
     for make, where in ((lambda: ModelParams(E_kPa=-1.0), "3. Model"),
                         (lambda: ModelParams(twitch=HillTwitch(rise_s=-1.0)), "3. Model"),
+                        (lambda: ModelParams(effects={"anisotropy": {"transverse_ratio": 50.0}}), "3. Model"),
                         (lambda: PillarParams(radius_px=0.2).validate(), "1. Setup ▸ Pillars"),
                         (lambda: TVL1Params(tau=0.5), "2. Track"),
                         (lambda: BeatParams(irregular_fraction=20.0), "2. Track ▸ Beat detection settings")):

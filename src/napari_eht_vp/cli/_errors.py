@@ -69,6 +69,13 @@ PARAM_FLAGS: dict[str, tuple[str, ...]] = {
     "himces.severity": ("--severity", "--himces-severity"),
     "himces.nai_mM": ("--nai-mM", "--himces-nai-mM"),
     "model": ("--params",),
+    # Network.rectangular's arguments (eht-vp simulate without --session) and the rim radius
+    "rows": ("--rows",),
+    "cols": ("--cols",),
+    "length_um": ("--length-um",),
+    "width_um": ("--width-um",),
+    "pillar_gap_um": ("--pillar-gap-um",),
+    "pillar_radius_um": ("--pillar-attachment",),
     # a key ending in "." stands for every param below it that has no entry of its own
     "model.": ("--params",),
     "synthetic.": ("--params",),

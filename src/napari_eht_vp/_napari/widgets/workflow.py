@@ -95,6 +95,12 @@ class WorkflowDock(QWidget):
                  **form_fields(self.model.form, "model", "3. Model"),
                  **form_fields(self.fit.fit_form, "fit", "4. Fit"),
                  **form_fields(self.fit.diag_form, "diagnose", "4. Fit")}
+        from ._effects_form import effect_label
+
+        for effect, spins in self.model.effects.spins.items():  # ModelParams.effects: "model.effects.<e>.<p>"
+            names[f"model.effects.{effect}"] = f"the effect “{effect_label(effect)}” in 3. Model"
+            names.update({f"model.effects.{effect}.{p}": f"“{effect_label(p)}” of “{effect_label(effect)}” in 3. Model"
+                          for p in spins})
         for step in (self.setup, self.track, self.model, self.fit):
             step.runner.fields.update(names)
         self.track.gain_changed.connect(self.model.draw_nodes)

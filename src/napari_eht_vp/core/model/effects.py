@@ -135,7 +135,9 @@ def _regional(s: Setup, v: dict):
 def _delay(s: Setup, v: dict):
     has_vel = "velocity_cm_s" in v
     if has_vel and v["slowness_ms_per_mm"] != 0:
-        raise InputError("activation_delay: give either slowness_ms_per_mm or velocity_cm_s (+ origin), not both.")
+        raise InputError("activation_delay: give either slowness_ms_per_mm or velocity_cm_s (+ origin), not both.",
+                         param=(_param("activation_delay", "slowness_ms_per_mm"),
+                                _param("activation_delay", "velocity_cm_s")))
     if not has_vel:
         # linear in the slowness, centred on the tissue so the mean activation time is unchanged
         centre = 0.5 * (s.axial_min + s.axial_max)
@@ -149,7 +151,8 @@ def _delay(s: Setup, v: dict):
         elif origin == "right":
             dist = s.axial_max - s.axial_um
         else:
-            raise InputError(f"activation_delay.origin must be 'left', 'right' or [y, x] (µm), got {origin!r}.")
+            raise InputError(f"activation_delay.origin must be 'left', 'right' or [y, x] (µm), got {origin!r}.",
+                             param=_param("activation_delay", "origin"))
     else:
         o = np.asarray(origin, float).reshape(2)
         dist = np.hypot(*(s.mid_um - o).T)
@@ -474,6 +477,12 @@ _EXTRA_CHECKS = {
 }
 
 
+def _param(*names: str) -> str:
+    """The ``param`` of an effect entry: ``"model.effects"``, ``"model.effects.<effect>"`` or
+    ``"model.effects.<effect>.<parameter>"`` (ModelParams.effects; the CLI's --params, the GUI's 3. Model)."""
+    return ".".join(("model", "effects") + names)
+
+
 def validate_effects(effects: dict | None) -> dict:
     """Check effect and parameter names and values; fill missing scalar parameters with nulls.
 
@@ -482,21 +491,23 @@ def validate_effects(effects: dict | None) -> dict:
     if not effects:
         return {}
     if not isinstance(effects, dict):
-        raise InputError("ModelParams.effects must be a dict {effect name: {parameter: value}}.")
+        raise InputError("ModelParams.effects must be a dict {effect name: {parameter: value}}.", param=_param())
     out = {}
     for name, values in effects.items():
         if name not in EFFECTS:
-            raise InputError(f"Unknown effect {name!r}; valid effects are {sorted(EFFECTS)}.")
+            raise InputError(f"Unknown effect {name!r}; valid effects are {sorted(EFFECTS)}.", param=_param(name))
         spec = EFFECTS[name]
         values = {} if values is None else values
         if not isinstance(values, dict):
-            raise InputError(f"Effect {name!r}: parameters must be a dict, got {type(values).__name__}.")
+            raise InputError(f"Effect {name!r}: parameters must be a dict, got {type(values).__name__}.",
+                             param=_param(name))
         valid = list(spec.parameters) + list(spec.extras)
         unknown = sorted(p for p in set(values) - set(valid) if spec.param_spec(p) is None)
         if unknown:
             if spec.dynamic is not None:
                 valid = valid + ["m3x5_0_0-style layout names (see core/model/field.py)"]
-            raise InputError(f"Effect {name!r}: unknown parameter(s) {unknown}; valid parameters are {valid}.")
+            raise InputError(f"Effect {name!r}: unknown parameter(s) {unknown}; valid parameters are {valid}.",
+                             param=tuple(_param(name, u) for u in unknown) if len(unknown) > 1 else _param(name, unknown[0]))
         clean = {}
         scalars = list(spec.parameters.items())
         scalars += [(p, spec.param_spec(p)) for p in values if p not in spec.parameters and p not in spec.extras]
@@ -505,15 +516,21 @@ def validate_effects(effects: dict | None) -> dict:
             try:
                 v = float(v)
             except (TypeError, ValueError):
-                raise InputError(f"Effect {name!r}: {p} must be a number ({ps.unit}), got {v!r}.") from None
+                raise InputError(f"Effect {name!r}: {p} must be a number ({ps.unit}), got {v!r}.",
+                                 param=_param(name, p)) from None
             if not np.isfinite(v):
-                raise InputError(f"Effect {name!r}: {p} must be finite, got {v}.")
+                raise InputError(f"Effect {name!r}: {p} must be finite, got {v}.", param=_param(name, p))
             if (ps.lower is not None and v < ps.lower) or (ps.upper is not None and v > ps.upper):
-                raise InputError(f"Effect {name!r}: {p} = {v} is outside its range [{ps.lower}, {ps.upper}] {ps.unit}.")
+                raise InputError(f"Effect {name!r}: {p} = {v} is outside its range [{ps.lower}, {ps.upper}] {ps.unit}.",
+                                 param=_param(name, p))
             clean[p] = v
         for p in spec.extras:
             if p in values and values[p] is not None:
-                clean[p] = _EXTRA_CHECKS[(name, p)](values[p])
+                try:
+                    clean[p] = _EXTRA_CHECKS[(name, p)](values[p])
+                except (TypeError, ValueError) as exc:  # InputError included: the check knows no entry name
+                    raise InputError(f"Effect {name!r}: {exc}" if isinstance(exc, InputError) else
+                                     f"Effect {name!r}: {p} is not valid ({exc}).", param=_param(name, p)) from exc
         out[name] = clean
     return out
 

@@ -322,18 +322,17 @@ def simulate(network: Network, params=None, t_s=None, *, backend: str = "auto", 
         if h_max >= dt_crit:
             raise InputError(
                 f"simulate: explicit Euler step {h_max:.3g} s exceeds the stable limit 2γ/λ_max = {dt_crit:.3g} s "
-                f"for this network; use integrator='implicit' (stable for any step) or dt_s < {dt_crit:.3g}."
-            )
+                f"for this network; use integrator='implicit' (stable for any step) or dt_s < {dt_crit:.3g}.",
+                param=("model.dt_s", "model.integrator"))
         if h_max > 0.8 * dt_crit:
-            warnings.warn(
+            warnings.warn(StabilityWarning(
                 f"explicit Euler step {h_max:.3g} s is above 80 % of the stable limit {dt_crit:.3g} s; "
                 "expect slowly decaying oscillations (use integrator='implicit' or a smaller dt_s).",
-                StabilityWarning, stacklevel=2,
-            )
+                param="model.dt_s"), stacklevel=2)
         if steps.size > 5_000_000:
             raise InputError(
                 f"simulate: the explicit integrator would need {steps.size} steps (stable limit {dt_crit:.3g} s); "
-                "use integrator='implicit'."
+                "use integrator='implicit'.", param="model.integrator"
             )
         info.update(dt_s=h_max, dt_stable_s=dt_crit)
     else:

@@ -186,23 +186,25 @@ class Network:
         """
         pos = np.asarray(positions_um, float)
         if pos.ndim != 2 or pos.shape[1] != 2 or pos.shape[0] < 2:
-            raise InputError(f"Network: positions_um must have shape (N, 2) with N >= 2, got {pos.shape}.")
+            raise InputError(f"Network: positions_um must have shape (N, 2) with N >= 2, got {pos.shape}.",
+                             param="particles")
         if not np.all(np.isfinite(pos)):
-            raise InputError("Network: positions_um contains NaN/inf; remove those particles first.")
+            raise InputError("Network: positions_um contains NaN/inf; remove those particles first.", param="particles")
         n = pos.shape[0]
         row = np.asarray(row).reshape(-1)
         col = np.asarray(col).reshape(-1)
         if row.size != n or col.size != n:
-            raise InputError("Network: row and col must have one entry per node.")
+            raise InputError("Network: row and col must have one entry per node.", param="particles")
         if np.any(row < 0) or np.any(col < 0) or not np.all(np.mod(row, 1) == 0) or not np.all(np.mod(col, 1) == 0):
             raise InputError(
                 "Network: every node needs a non-negative integer grid row/col (particles not on a grid "
-                "cannot be connected); re-create the VP grid."
+                "cannot be connected); re-create the VP grid.", param="particles"
             )
         row = row.astype(int)
         col = col.astype(int)
         if pillar_left_um is None or pillar_right_um is None:
-            raise InputError("Network: both pillar positions (pillar_left_um, pillar_right_um) are required.")
+            raise InputError("Network: both pillar positions (pillar_left_um, pillar_right_um) are required.",
+                             param="pillars")
         pl = np.asarray(pillar_left_um, float).reshape(2)
         pr = np.asarray(pillar_right_um, float).reshape(2)
         axis = axis_from_points(pl, pr) if axis_yx is None else np.asarray(axis_yx, float).reshape(2)
@@ -224,7 +226,8 @@ class Network:
         table = np.full((R, C), -1, dtype=int)
         flat = row_c * C + col_c
         if np.unique(flat).size != n:
-            raise InputError("Network: two nodes share the same (row, col); each grid cell holds one particle.")
+            raise InputError("Network: two nodes share the same (row, col); each grid cell holds one particle.",
+                             param="particles")
         table[row_c, col_c] = np.arange(n)
 
         mid = 0.5 * (pl + pr)
@@ -243,7 +246,7 @@ class Network:
         col_share = np.full(C, np.nan)
         col_share[cols_present[corder]] = _shares(col_a[corder])
         if cols_present.size < 2:
-            raise InputError("Network: the grid needs at least two columns along the tissue axis.")
+            raise InputError("Network: the grid needs at least two columns along the tissue axis.", param="particles")
         row_share = np.full(R, np.nan)
         if rows_present.size >= 2:
             row_share[rows_present[order]] = _shares(row_p[order])
@@ -251,7 +254,8 @@ class Network:
             w = float(np.nanmean(np.abs(np.diff(np.sort(col_a))))) if row_width_um is None else float(row_width_um)
             row_share[rows_present] = w
         if np.any(row_share[rows_present] <= 0) or np.any(col_share[cols_present] <= 0):
-            raise InputError("Network: grid rows/columns are not ordered in space (zero or negative spacing).")
+            raise InputError("Network: grid rows/columns are not ordered in space (zero or negative spacing).",
+                             param="particles")
 
         ei, ej, kind, erow = [], [], [], []
 
@@ -293,7 +297,8 @@ class Network:
         d = allp[ej] - allp[ei]
         R_lr = np.broadcast_to(np.asarray(0.0 if pillar_radius_um is None else pillar_radius_um, float), (2,)).copy()
         if np.any(R_lr < 0) or R_lr.sum() >= float(np.hypot(*(pr - pl))):
-            raise InputError("Network: pillar_radius_um must be >= 0 and the two radii less than the pillar distance.")
+            raise InputError("Network: pillar_radius_um must be >= 0 and the two radii less than the pillar distance.",
+                             param="pillar_radius_um")
         if np.any(R_lr > 0):
             conn = kind == CONNECTOR
             R_p = np.where(ej[conn] == n, R_lr[0], R_lr[1])  # radius of each connector's pillar
@@ -305,11 +310,12 @@ class Network:
             if np.any((d[conn] * inward).sum(axis=1) >= 0):  # the rim must lie beyond the end particle
                 raise InputError(
                     "Network: some end particles lie on or inside a pillar top (radii "
-                    f"{R_lr[0]:.3g}, {R_lr[1]:.3g} µm); move them into the tissue or use a smaller pillar radius."
-                )
+                    f"{R_lr[0]:.3g}, {R_lr[1]:.3g} µm); move them into the tissue or use a smaller pillar radius.",
+                    param=("particles", "pillar_radius_um"))
         L0 = np.hypot(d[:, 0], d[:, 1])
         if np.any(L0 <= 0):
-            raise InputError("Network: two connected nodes (or a node and a pillar) coincide at rest.")
+            raise InputError("Network: two connected nodes (or a node and a pillar) coincide at rest.",
+                             param=("particles", "pillars"))
 
         width = np.empty(ei.size)
         h = (kind == HORIZONTAL) | (kind == CONNECTOR)
@@ -343,15 +349,16 @@ class Network:
         """
         rows, cols = int(rows), int(cols)
         if rows < 1 or cols < 2:
-            raise InputError(f"Network.rectangular: need rows >= 1 and cols >= 2 (got {rows} × {cols}).")
+            raise InputError(f"Network.rectangular: need rows >= 1 and cols >= 2 (got {rows} × {cols}).",
+                             param=("rows", "cols"))
         if not (length_um > 0 and width_um > 0):
-            raise InputError("Network.rectangular: length_um and width_um must be > 0.")
+            raise InputError("Network.rectangular: length_um and width_um must be > 0.", param=("length_um", "width_um"))
         dx = length_um / (cols - 1)
         gap = length_um + 2 * dx if pillar_gap_um is None else float(pillar_gap_um)
         if gap <= length_um:
             raise InputError(
                 f"Network.rectangular: pillar_gap_um ({gap}) must exceed the strip length ({length_um}) "
-                "so that the connectors to the pillars have a positive length."
+                "so that the connectors to the pillars have a positive length.", param="pillar_gap_um"
             )
         y0, x0 = float(origin_yx_um[0]), float(origin_yx_um[1])
         r, c = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
@@ -379,14 +386,15 @@ class Network:
         if not isinstance(pillars_px, dict) or "left" not in pillars_px or "right" not in pillars_px:
             raise InputError(
                 "Network.from_tracks: pillars must be {'left': [[y, x], ...], 'right': [[y, x], ...]} (px); "
-                "mark both pillars first."
+                "mark both pillars first.", param="pillars"
             )
         px = float(tracks.pixel_size_um)
 
         def centre(points, name):
             p = np.asarray(points, float).reshape(-1, 2)
             if p.size == 0 or not np.all(np.isfinite(p)):
-                raise InputError(f"Network.from_tracks: the {name} pillar has no valid point; mark it first.")
+                raise InputError(f"Network.from_tracks: the {name} pillar has no valid point; mark it first.",
+                                 param="pillars")
             return p.mean(axis=0) * px
 
         pl, pr = centre(pillars_px["left"], "left"), centre(pillars_px["right"], "right")
@@ -419,7 +427,7 @@ def run_pillars(run, pillar_rim: bool = False):
     if not pillars or "left" not in pillars or "right" not in pillars:
         raise InputError(
             f"{run.path}: summary.json has no pillar positions ('pillars': {{left, right}}); "
-            "the model needs them to attach the tissue. Re-run 'eht-vp track' with pillar points."
+            "the model needs them to attach the tissue. Re-run 'eht-vp track' with pillar points.", param="pillars"
         )
     radius = (run.summary.get("pillar_tracking") or {}).get("edge_radius_px") if pillar_rim else None
     return pillars, radius
