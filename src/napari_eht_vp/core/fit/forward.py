@@ -47,8 +47,8 @@ class NetworkModel:
 
     Simulations are memoised (least recently used, up to :attr:`cache_bytes` of predictions):
     the loop asks for the same parameter values again — each refit's start point, the base
-    columns of the candidates' Jacobians at the same fit — 795 of 5816 runs on the shared real
-    movie. An effect at its null is the model without it (same key). The cached predictions are
+    columns of the candidates' Jacobians at the same fit (how often: docs/performance.md). An
+    effect at its null is the model without it (same key). The cached predictions are
     read-only and shared: they are the same numbers a new run gives.
     """
 

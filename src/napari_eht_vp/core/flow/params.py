@@ -105,10 +105,10 @@ class TVL1Params(Params):
         5×5 median filter of the flow after each warp (as OpenCV does); removes outliers.
     presmooth_sigma : float
         Gaussian σ (px) applied to both images at the finest scale before building the pyramid.
-        Default 0 (off): smoothing does not commute with a non-rigid warp and doubled the error
-        at 10–15 px contractions in our tests; IPOL uses 0.8 (slightly better with strong
-        noise). The coarser levels are always smoothed with σ = 0.6·sqrt(1/zoom² − 1) before
-        each downsampling (IPOL).
+        Default 0 (off): smoothing does not commute with a non-rigid warp, so it adds error on
+        contracting tissue; IPOL uses 0.8 (which helps only with strong noise; measured in
+        docs/optical_flow.md, benchmarks/bench_presmooth.py). The coarser levels are always
+        smoothed with σ = 0.6·sqrt(1/zoom² − 1) before each downsampling (IPOL).
     normalization : str
         ``"minmax"``: rescale both images linearly to 0–255 with their joint min/max (or the
         reference frame's range in :func:`iter_flows`), as IPOL does; ``"none"``: use the

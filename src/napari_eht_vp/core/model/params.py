@@ -38,9 +38,10 @@ class ModelParams(Params):
     ----------
     E_kPa : Young's modulus of the tissue (kPa = 1e-3 µN/µm²); spring constant k = E·A/L0.
     thickness_um : tissue thickness (µm); cross-section A = thickness × tributary width.
-    gamma_uN_s_per_um : global drag per node γ (µN·s/µm); inertia is neglected, v = F/γ. The
-        default 0.002 makes the axial relaxation of a 5 × 20, 1 mm strip 0.07–0.24 s, so the pillar
-        force follows the twitch with a ~30 ms lag at ~90 % of its quasi-static value.
+    gamma_uN_s_per_um : global drag per node γ (µN·s/µm); inertia is neglected, v = F/γ. It
+        sets the network's relaxation times (γ / stiffness eigenvalue): larger γ, the pillar
+        force lags the twitch more and peaks lower than quasi-statically (the default's lag and
+        peak ratio on a 5 × 20, 1 mm strip: docs/model.md, benchmarks/bench_drag_lag.py).
     gamma_pillar_uN_s_per_um : drag of the two pillar nodes (µN·s/µm); None = ``gamma``.
     pillar_k_uN_per_um : stiffness of the left pillar (µN/µm), deflection δ gives F = k·δ.
     pillar_k_right_uN_per_um : stiffness of the right pillar (µN/µm); None = same as left.
