@@ -125,7 +125,7 @@ def test_cancel_from_progress(rec, tmp_path):
 def test_session_drives_the_run_and_edited_particles_are_kept(rec, tmp_path):
     r, _ = rec
     s = Session(fps=100.0, pixel_size_um=4.0, roi=r.params.roi_polygon().tolist(),
-                flow=FlowParams(method="dis", reference_frame=0))
+                flow=FlowParams(method="dis", reference_frame=0), fit={"E_kPa": 12.0})
     pts = np.array([[80.0, 150.0], [75.0, 260.0], [90.5, 200.25]])
     s.set_particles(pts, track_id=[3, 8, 42], row=[0, 0, -1], col=[1, 2, -1])
     res = run_track(Video.from_array(r.frames), s)  # no metadata in the video: the session's is used
@@ -134,6 +134,7 @@ def test_session_drives_the_run_and_edited_particles_are_kept(rec, tmp_path):
     true = r.truth.positions_px(pts)
     assert float(np.sqrt(((res.tracks.positions_px - true) ** 2).sum(-1).mean())) < 0.05
     assert res.force is None and "displacement" in res.beats
+    assert res.session.fit.E_kPa == 12.0  # the fit options go with the run's session (session.json)
 
 
 def test_missing_metadata_and_bad_inputs(rec):

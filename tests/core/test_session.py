@@ -183,3 +183,15 @@ def test_bad_fit_and_loop_entries_are_refused_naming_the_field(tmp_path):
         with pytest.raises(InputError, match=word) as e:
             Session.load(tmp_path / "f.json")
         assert e.value.param == param and "f.json" in str(e.value)
+
+
+def test_the_loop_of_a_batch_takes_its_options_from_the_run_folders_session(tmp_path):
+    """Session.fit_options()/diagnose_options() (defaults when null); eht-vp batch --loop reads
+    them from the run folder's session.json, the job's session that eht-vp track wrote there."""
+    from napari_eht_vp.core.batch import loop_options
+    from napari_eht_vp.core.fit.options import DiagnoseOptions, FitOptions
+
+    assert Session().fit_options() == FitOptions() and Session().diagnose_options() == DiagnoseOptions()
+    assert loop_options(tmp_path) == (FitOptions(), DiagnoseOptions())  # no session.json: the defaults
+    Session(fit={"E_kPa": 12.0}, diagnose={"max_effects": 1}).save(tmp_path / "session.json")
+    assert loop_options(tmp_path) == (FitOptions(E_kPa=12.0), DiagnoseOptions(max_effects=1))

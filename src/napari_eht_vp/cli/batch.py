@@ -31,7 +31,9 @@ def register(subparsers) -> None:
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="address of a running dask.distributed scheduler (default: start a local cluster)")
     p.add_argument("--workers", type=int, default=None, help="local cluster: worker processes (default: CPUs)")
-    p.add_argument("--loop", action="store_true", help="also run the closed loop (fit, diagnose, refit) per run")
+    p.add_argument("--loop", action="store_true", help="also run the closed loop (fit, diagnose, refit) per run, with the "
+                        "options of the run's session (its 'fit'/'diagnose' entries, e.g. an E prior; else the "
+                        "defaults)")
     p.add_argument("--auto-roi", action="store_true", dest="auto_roi",
                    help="suggest the ROI from the video where no ROI is given")
     p.add_argument("--rows", type=int, default=None, help="VP grid rows")

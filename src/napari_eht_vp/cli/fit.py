@@ -88,7 +88,7 @@ def _options(args, session=None):
             given["E_min_kPa"], given["E_max_kPa"] = (float(v) for v in str(args.E_range).split(","))
         except ValueError:
             raise InputError(f"--E-range must be two numbers MIN,MAX in kPa (e.g. 1,100), got {args.E_range!r}.") from None
-    base = session.fit if session is not None and session.fit is not None else FitOptions()
+    base = session.fit_options() if session is not None else FitOptions()
     return base.replace(**given)
 
 
@@ -99,7 +99,7 @@ def _diagnose_options(args, session=None):
 
     given = {name: getattr(args, name) for name in ("max_effects", "bic_threshold", "min_heldout_gain")
              if getattr(args, name) is not None}
-    base = session.diagnose if session is not None and session.diagnose is not None else DiagnoseOptions()
+    base = session.diagnose_options() if session is not None else DiagnoseOptions()
     dopt = base.replace(**given)
     if dopt.max_effects < 1:
         where = "--max-effects" if "max_effects" in given else "the session's diagnose.max_effects"

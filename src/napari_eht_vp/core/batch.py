@@ -139,6 +139,16 @@ def find_inputs(inputs) -> list[BatchJob]:
 
 # -- one recording ---------------------------------------------------------------------------
 
+def loop_options(run_dir) -> tuple:
+    """(:class:`FitOptions`, :class:`DiagnoseOptions`) of a tracked run folder: its session's
+    ``fit`` / ``diagnose`` (the job's session, e.g. a user's E prior), else the defaults."""
+    from .session import Session
+
+    path = Path(run_dir) / "session.json"
+    s = Session.load(path) if path.is_file() else Session()
+    return s.fit_options(), s.diagnose_options()
+
+
 def _session_for(job: dict, settings: dict):
     from .flow import FlowParams
     from .pillars import PillarParams
@@ -257,11 +267,12 @@ def run_one(job: dict, out_dir, settings: dict | None = None) -> dict:
         if want_loop:
             stage = "loop"
             log.info("%s: closed loop", name)
-            from .fit import DiagnoseOptions, FitOptions, run_loop
+            from .fit import run_loop
             from .fit.report import write_report
             from .rundir import read_run
 
-            rep = run_loop(read_run(run_dir), FitOptions(), diagnose_options=DiagnoseOptions())
+            fopt, dopt = loop_options(run_dir)
+            rep = run_loop(read_run(run_dir), fopt, diagnose_options=dopt)
             write_report(rep, run_dir / "loop", figures=bool(settings.get("figures", True)))
             loop = {"verdict": rep.verdict, "rms_before_um": rep.rms_before_um, "rms_after_um": rep.rms_after_um,
                     "heldout_rms_before_um": rep.heldout_rms_before_um,

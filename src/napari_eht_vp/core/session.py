@@ -130,6 +130,14 @@ class Session(Params):
             return mp
         return mp.replace(pillar_k_uN_per_um=k[0], pillar_k_right_uN_per_um=None if k[1] == k[0] else k[1])
 
+    def fit_options(self) -> FitOptions:
+        """The base fit's options of this session (``fit``; the defaults when it is None)."""
+        return self.fit if self.fit is not None else FitOptions()
+
+    def diagnose_options(self) -> DiagnoseOptions:
+        """The closed loop's options of this session (``diagnose``; the defaults when it is None)."""
+        return self.diagnose if self.diagnose is not None else DiagnoseOptions()
+
     def set_particles(self, positions_px, track_id=None, row=None, col=None) -> "Session":
         """Store VP rest positions (N, 2) px with their ids and grid indices (−1: off-grid), or
         a :class:`~.particles.ParticleGrid` as the first argument."""
