@@ -150,3 +150,33 @@ def test_points_from_label_mask_and_radius_estimate():
     assert sp.pillar_radius_px - sp.pillar_ring_px - 1.5 < est < sp.pillar_radius_px + 1.5
     with pytest.raises(InputError, match="labelled 2"):
         pillar_points_from_mask(np.ones((20, 20), np.uint8))
+
+
+def test_match_quality_reads_crops_equal_to_the_full_frames(rec):
+    """match_quality samples only the crop the discs visit: the same values as sampling whole
+    frames, here with a disc pushed past the frame border by a large displacement."""
+    from scipy import ndimage as ndi
+
+    from napari_eht_vp.core.geometry import disc_points
+    from napari_eht_vp.core.pillars import match_quality
+
+    sp = rec.params
+    pts = sp.pillar_points()
+    centers = {side: np.asarray(pts[side], float).reshape(-1, 2) for side in ("left", "right")}
+    radius = {"left": 6.0, "right": 7.5}
+    T = rec.frames.shape[0]
+    rng = np.random.default_rng(2)
+    disp = rng.normal(0.0, 0.3, (T, 2, 2))
+    disp[T // 2, 1] = (0.0, 40.0)  # the right disc leaves the frame in one frame
+    got = match_quality(rec.frames, centers, radius, disp, 0)
+    want = np.zeros((T, 2))
+    for j, side in enumerate(("left", "right")):
+        p = np.vstack([disc_points(c, radius[side]) for c in centers[side]])
+        r0 = ndi.map_coordinates(rec.frames[0].astype(float), p.T, order=1, mode="nearest")
+        r0 = r0 - r0.mean()
+        for k in range(T):
+            v = ndi.map_coordinates(rec.frames[k].astype(float), (p + disp[k, j]).T, order=1, mode="nearest")
+            v = v - v.mean()
+            want[k, j] = (r0 * v).sum() / ((np.sqrt((r0 ** 2).sum()) + 1e-12) * (np.sqrt((v ** 2).sum()) + 1e-12))
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert np.median(got) > 0.5 and got[T // 2, 1] < np.median(got[:, 1]) - 0.3  # the lost disc matches worse

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from scipy import ndimage as ndi
 
-from napari_eht_vp.core.registration import (PatchRegistration, gaussian_smooth, spline_coefficients,
+from napari_eht_vp.core.registration import (PatchRegistration, central_gradient, gaussian_smooth,
+                                             spline_coefficients,
                                              spline_coefficients_in_boxes, spline_sample)
 
 
@@ -29,6 +30,20 @@ def test_gaussian_smooth_is_scipys(shape, sigma):
     a = np.random.default_rng(7).random(shape) * 4000.0
     ref = ndi.gaussian_filter(a, sigma)
     np.testing.assert_allclose(gaussian_smooth(a, sigma), ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("shape", [(2, 2), (2, 7), (7, 2), (90, 120)])
+def test_central_gradient_is_numpys_bit_for_bit(shape):
+    a = np.random.default_rng(5).random(shape) * 4000.0
+    gy, gx = central_gradient(a)
+    ey, ex = np.gradient(a)
+    assert np.array_equal(gy, ey) and np.array_equal(gx, ex)
+    # into reused buffers (PatchRegistration keeps them between frames): the same values
+    bufs = (np.full(shape, np.nan), np.full(shape, np.nan))
+    got = central_gradient(a * 2.0, out=bufs)
+    assert got[0] is bufs[0] and np.array_equal(bufs[0], 2.0 * ey) and np.array_equal(bufs[1], 2.0 * ex)
+    coef = spline_coefficients(a, out=np.full(shape, np.nan))
+    assert np.array_equal(coef, spline_coefficients(a))
 
 
 def test_coefficients_in_boxes_and_sampling_are_the_full_frames():

@@ -169,3 +169,30 @@ def test_bad_inputs(rec8):
         track_points(rec8.frames, grid.positions_px, FlowParams(method="dis", reference_frame=99), bbox=bbox)
     with pytest.raises(InputError, match="No points"):
         track_points(rec8.frames, np.zeros((0, 2)), fp)
+
+
+def test_prefetched_flows_keep_order_and_hand_on_a_cancel():
+    """The flow worker thread of the tracking loop: items in order, an exception raised in the
+    source (a progress callback cancelling) re-raised in the consumer, and closing stops it."""
+    from napari_eht_vp.core.tracking import _prefetched
+
+    class Stop(Exception):
+        pass
+
+    def source(n, fail_at=None):
+        for t in range(n):
+            if t == fail_at:
+                raise Stop
+            yield t, np.full((3, 4, 2), t, np.float32)
+
+    assert [t for t, _ in _prefetched(source(6))] == list(range(6))
+    got = []
+    with pytest.raises(Stop):
+        for t, f in _prefetched(source(6, fail_at=3)):
+            got.append(int(f[0, 0, 0]))
+    assert got == [0, 1, 2]
+    it = _prefetched(source(10**6))
+    next(it)
+    it.close()
+    it._thread.join(timeout=5)
+    assert not it._thread.is_alive()

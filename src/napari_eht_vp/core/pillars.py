@@ -594,19 +594,24 @@ def track_pillars(frames, params: PillarParams, *, reference: int, fps: float, p
         for j in (0, 1):
             disp[:, j] = d[:, owner == j].mean(axis=1)
     else:
-        total = len(centers["left"]) + len(centers["right"])
-        done = 0
-        for j, side in enumerate(("left", "right")):
-            ds = []
-            for c in centers[side]:
-                if method == "template":
-                    ds.append(track_patch_template(frames, c, radius[side], int(reference)))
-                else:
-                    ds.append(track_patch_phase(frames, c, radius[side], int(reference)))
-                done += 1
-                if progress is not None:
-                    progress(done, total)
-            disp[:, j] = np.mean(ds, axis=0)
+        jobs = [(j, side, c) for j, side in enumerate(("left", "right")) for c in centers[side]]
+        track = track_patch_template if method == "template" else track_patch_phase
+        done = [0]
+
+        def one(job):
+            out = track(frames, job[2], radius[job[1]], int(reference))
+            done[0] += 1
+            if progress is not None:
+                progress(done[0], len(jobs))
+            return out
+
+        # the discs are independent (their solver releases the GIL): two at a time
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=min(2, len(jobs))) as pool:
+            ds = list(pool.map(one, jobs))
+        for j in (0, 1):
+            disp[:, j] = np.mean([d for (jj, _s, _c), d in zip(jobs, ds) if jj == j], axis=0)
     quality = None if method == "flow" else match_quality(frames, centers, radius, disp, int(reference))
     return PillarTracks(rest_px=centers, displacement_px=disp, axis_yx=axis, fps=float(fps),
                         pixel_size_um=float(pixel_size_um), reference_frame=int(reference), method=method,
@@ -622,15 +627,26 @@ def match_quality(frames, centers: dict, radius: dict, disp, reference: int) -> 
     coefficient between the reference frame's disc and frame t's disc moved by the tracked
     displacement (1 = the same picture; ~0 on noise, where the "displacement" means nothing)."""
     T = n_frames(frames)
-    ref = read_frame(frames, int(reference), dtype=np.float64)
+    Y, X = frame_shape(frames)
+    disp = np.asarray(disp, float)
     q = np.zeros((T, 2))
     for j, side in enumerate(("left", "right")):
         pts = np.vstack([disc_points(c, radius[side]) for c in centers[side]])
-        r0 = ndi.map_coordinates(ref, pts.T, order=1, mode="nearest")
+        # only the crop the disc visits is read (bilinear "nearest" sampling of a crop holding every
+        # sample's neighbours, or meeting the frame border where the frame does, is the frame's)
+        reach = np.vstack([pts.min(0) + np.minimum(disp[:, j].min(0), 0), pts.max(0) + np.maximum(disp[:, j].max(0), 0)])
+        if not np.isfinite(reach).all():
+            box, o = None, np.zeros(2)
+        else:
+            lo = np.clip(np.floor(reach[0]).astype(int) - 2, 0, [Y - 1, X - 1])
+            hi = np.clip(np.ceil(reach[1]).astype(int) + 3, lo + 1, [Y, X])
+            box, o = (lo[0], hi[0], lo[1], hi[1]), lo.astype(float)
+        r0 = ndi.map_coordinates(read_frame(frames, int(reference), box, dtype=np.float64), (pts - o).T, order=1,
+                                 mode="nearest")
         r0 = r0 - r0.mean()
         n0 = float(np.sqrt((r0 ** 2).sum())) + 1e-12
         for k in range(T):
-            v = ndi.map_coordinates(read_frame(frames, k, dtype=np.float64), (pts + disp[k, j]).T, order=1,
+            v = ndi.map_coordinates(read_frame(frames, k, box, dtype=np.float64), (pts + disp[k, j] - o).T, order=1,
                                     mode="nearest")
             v = v - v.mean()
             q[k, j] = float((r0 * v).sum() / (n0 * (float(np.sqrt((v ** 2).sum())) + 1e-12)))

@@ -203,10 +203,14 @@ def run_track(
     _geometry(st, roi=roi, auto_roi=auto_roi, particles=particles)
     _pillar_tracks(st, progress=progress)
     _rest(st)
-    _flow_tracks(st, progress=progress, cache=cache)
+    # the background drift is independent of the VP tracking: measured at the same time
+    background = _Concurrent(_background, st) if measure_background else None
+    try:
+        _flow_tracks(st, progress=progress, cache=cache)
+    finally:
+        if background is not None:
+            background.result()
     _pillar_force(st)
-    if measure_background:
-        _background(st)
     _beats(st)
     _warnings(st)
     summary = _summary(st, command, truth)
@@ -495,6 +499,30 @@ def _pillar_force(st: _TrackState) -> None:
         st.force = force_trace(pt, st.s.pillars)
     for w in caught:
         warnings.warn(w.message, w.category, stacklevel=3)
+
+
+class _Concurrent:
+    """``fn(*args)`` in a thread (its compiled kernels release the GIL: another core works on
+    it); ``result()`` waits and re-raises what it raised."""
+
+    def __init__(self, fn, *args):
+        import threading
+
+        self._exc = None
+
+        def work():
+            try:
+                fn(*args)
+            except BaseException as exc:  # re-raised by result()
+                self._exc = exc
+
+        self._thread = threading.Thread(target=work, name=f"eht-vp-{fn.__name__.strip('_')}", daemon=True)
+        self._thread.start()
+
+    def result(self) -> None:
+        self._thread.join()
+        if self._exc is not None:
+            raise self._exc
 
 
 def _background(st: _TrackState) -> None:

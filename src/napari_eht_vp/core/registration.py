@@ -46,7 +46,7 @@ from .frames import release_pages
 from .geometry import disc_offsets
 
 __all__ = ["MODELS", "PatchRegistration", "CropRegistration", "RegistrationResult", "spline_coefficients",
-           "gaussian_smooth", "affine_fit", "spline_coefficients_in_boxes", "spline_sample", "gaussian_kernel"]
+           "gaussian_smooth", "central_gradient", "affine_fit", "spline_coefficients_in_boxes", "spline_sample", "gaussian_kernel"]
 
 #: registration models accepted by :class:`PatchRegistration`
 MODELS = ("affine", "translation")
@@ -54,7 +54,7 @@ MODELS = ("affine", "translation")
 N_PARAMS = 7
 
 
-def spline_coefficients(image, smooth_px: float = 0.0) -> np.ndarray:
+def spline_coefficients(image, smooth_px: float = 0.0, out=None) -> np.ndarray:
     """Cubic B-spline coefficients (float64, mirror boundary) of an image, optionally
     Gaussian-smoothed first (σ = ``smooth_px``).
 
@@ -62,13 +62,17 @@ def spline_coefficients(image, smooth_px: float = 0.0) -> np.ndarray:
     (to ~1e-15 relative; checked by the tests), computed by a compiled recursive filter. scipy's
     exact mirror start sums zᵏ over the whole line, which runs into subnormal numbers for lines
     of ≈ 538–566 px (7× slower there; docs/performance.md); here the start is summed until
-    |z|ᵏ < 1e-18 (exactly for shorter lines)."""
+    |z|ᵏ < 1e-18 (exactly for shorter lines). ``out``: a C-contiguous float64 array of the
+    image's shape to write into (reused buffers spare the page faults of a fresh array)."""
     a = np.asarray(image, np.float64)
     if smooth_px > 0:
         a = gaussian_smooth(a, smooth_px)
     if a.ndim != 2:
         raise InputError(f"spline_coefficients: expected a 2-D image, got shape {a.shape}.")
-    out = np.array(a, np.float64, order="C", copy=True)
+    if out is None or out.shape != a.shape or out.dtype != np.float64 or not out.flags.c_contiguous:
+        out = np.array(a, np.float64, order="C", copy=True)
+    else:
+        np.copyto(out, a)
     _spline_prefilter_rows(out)
     _spline_prefilter_cols(out)
     return out
@@ -186,6 +190,22 @@ def _spline_prefilter_cols(a):
             a[i, j] = z * (a[i + 1, j] - a[i, j])
 
 
+def central_gradient(image, out=None) -> tuple[np.ndarray, np.ndarray]:
+    """``np.gradient(image)`` of a 2-D image (float64; central differences inside, one-sided at
+    the border) in one compiled pass: the same values bit for bit, without numpy's temporaries.
+    ``out``: (gy, gx) float64 arrays of the image's shape to write into."""
+    a = np.ascontiguousarray(np.asarray(image, np.float64))
+    if a.ndim != 2 or min(a.shape) < 2:
+        return tuple(np.ascontiguousarray(g) for g in np.gradient(a))
+    if out is not None and all(o.shape == a.shape and o.dtype == np.float64 and o.flags.c_contiguous for o in out):
+        gy, gx = out
+    else:
+        gy = np.empty_like(a)
+        gx = np.empty_like(a)
+    _central_gradient(a, gy, gx)
+    return gy, gx
+
+
 def gaussian_kernel(sigma_px: float) -> np.ndarray:
     """The 1-D kernel of ``scipy.ndimage.gaussian_filter`` (radius int(4σ + 0.5), normalised)."""
     sigma = float(sigma_px)
@@ -228,6 +248,23 @@ def spline_sample(coef, points_yx, out=None) -> np.ndarray:
 
 
 # -- compiled kernels -------------------------------------------------------------------------------
+
+@njit(cache=True, nogil=True)
+def _central_gradient(a, gy, gx):
+    """np.gradient of a 2-D array with at least 2 rows and 2 columns (same arithmetic)."""
+    H, W = a.shape
+    for j in range(W):
+        gy[0, j] = (a[1, j] - a[0, j]) / 1.0
+        gy[H - 1, j] = (a[H - 1, j] - a[H - 2, j]) / 1.0
+    for i in range(1, H - 1):
+        for j in range(W):
+            gy[i, j] = (a[i + 1, j] - a[i - 1, j]) / 2.0
+    for i in range(H):
+        gx[i, 0] = (a[i, 1] - a[i, 0]) / 1.0
+        for j in range(1, W - 1):
+            gx[i, j] = (a[i, j + 1] - a[i, j - 1]) / 2.0
+        gx[i, W - 1] = (a[i, W - 1] - a[i, W - 2]) / 1.0
+
 
 @njit(cache=True, nogil=True, inline="always")
 def _mirror(i, n):
@@ -394,6 +431,16 @@ def _jacobian(J, gy, gx, oy, ox, affine):
         J[2] = -1.0
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _accumulate(H, g, J, w, rk, npar):
+    """H += w J Jᵀ (lower triangle), g += w J r for one pixel."""
+    for i in range(npar):
+        wi = w * J[i]
+        g[i] += wi * rk
+        for j in range(i + 1):
+            H[i, j] += wi * J[j]
+
+
 @njit(cache=True, nogil=True)
 def _register(coef, grad_y, grad_x, centres, offs, pix, npix, ref_vals, usable, params, affine, max_iter,
               tol, max_step, rho_out, iters_out, ok_out):
@@ -437,11 +484,14 @@ def _register(coef, grad_y, grad_x, centres, offs, pix, npix, ref_vals, usable, 
                 rk = _spline_value(coef, yq, xq) - ref_vals[n, m] - p6
                 r[k] = rk
                 tmp[k] = rk
+                # both gradients at one bilinear placement (grad_x has grad_y's shape)
                 iy, ix, iy1, ix1, ty, tx = _bilinear(grad_y, yq, xq)
-                tgy[k] = ((1.0 - ty) * ((1.0 - tx) * grad_y[iy, ix] + tx * grad_y[iy, ix1])
-                          + ty * ((1.0 - tx) * grad_y[iy1, ix] + tx * grad_y[iy1, ix1]))
-                tgx[k] = ((1.0 - ty) * ((1.0 - tx) * grad_x[iy, ix] + tx * grad_x[iy, ix1])
-                          + ty * ((1.0 - tx) * grad_x[iy1, ix] + tx * grad_x[iy1, ix1]))
+                sy = 1.0 - ty
+                sx = 1.0 - tx
+                tgy[k] = (sy * (sx * grad_y[iy, ix] + tx * grad_y[iy, ix1])
+                          + ty * (sx * grad_y[iy1, ix] + tx * grad_y[iy1, ix1]))
+                tgx[k] = (sy * (sx * grad_x[iy, ix] + tx * grad_x[iy, ix1])
+                          + ty * (sx * grad_x[iy1, ix] + tx * grad_x[iy1, ix1]))
             med = np.median(tmp[:cnt])
             for k in range(cnt):
                 tmp[k] = abs(r[k] - med)
@@ -457,11 +507,10 @@ def _register(coef, grad_y, grad_x, centres, offs, pix, npix, ref_vals, usable, 
                 a = abs(rk)
                 w = 1.0 if a <= kh else kh / a
                 _jacobian(J, tgy[k], tgx[k], offs[m, 0], offs[m, 1], affine)
-                for i in range(npar):
-                    wi = w * J[i]
-                    g[i] += wi * rk
-                    for j in range(i + 1):
-                        H[i, j] += wi * J[j]
+                if affine:  # constant loop bounds: unrolled by the compiler
+                    _accumulate(H, g, J, w, rk, 7)
+                else:
+                    _accumulate(H, g, J, w, rk, 3)
             tr = 0.0
             for i in range(npar):
                 tr += H[i, i]
@@ -647,6 +696,7 @@ class PatchRegistration:
         mean = (W0 * self.ref_vals).sum(1) / cnt
         std = np.sqrt(np.maximum((W0 * (self.ref_vals - mean[:, None]) ** 2).sum(1) / cnt, 0))
         self.ref_std = np.maximum(std, 1e-6 * max(float(np.ptp(ref)), 1e-12))
+        self._buffers = None  # work arrays of __call__ (one thread per instance)
 
     def __len__(self) -> int:
         return self.centres.shape[0]
@@ -687,8 +737,11 @@ class PatchRegistration:
         img = np.asarray(image, np.float64)
         if self.smooth_px > 0:
             img = gaussian_smooth(img, self.smooth_px)
-        coef = spline_coefficients(img)
-        gy, gx = (np.ascontiguousarray(g) for g in np.gradient(img))
+        buf = self._buffers if self._buffers is not None and self._buffers[0].shape == img.shape else None
+        if buf is None:  # kept for the next frame (same crop): no fresh pages to fault in
+            buf = self._buffers = tuple(np.empty(img.shape) for _ in range(3))
+        coef = spline_coefficients(img, out=buf[0])
+        gy, gx = central_gradient(img, out=buf[1:])
         local = np.ascontiguousarray(self.centres - np.asarray(origin, float))
         rho = np.empty(N)
         its = np.zeros(N, np.int64)

@@ -168,6 +168,76 @@ class _Quality:
         return (self._sample(img, target) - self.ref_vals).std(axis=1) / self.ref_std
 
 
+class _prefetched:
+    """Iterate ``source`` in a worker thread, one item ahead of the consumer (the flow of frame
+    t + 1 is solved while frame t is registered: both are compiled code that releases the GIL,
+    so two cores work at once; the items and their order are unchanged). An exception raised in
+    ``source`` (e.g. a progress callback cancelling) is re-raised by ``next``; closing the
+    iterator (or dropping it) stops the worker after its current item. The video readers
+    serialise their own frame access (core.video)."""
+
+    _END = object()
+
+    def __init__(self, source, depth: int = 1):
+        import queue
+        import threading
+
+        self._q = queue.Queue(maxsize=max(1, int(depth)))
+        self._stop = threading.Event()
+        self._done = False
+        self._thread = threading.Thread(target=self._work, args=(iter(source),), name="eht-vp-flow", daemon=True)
+        self._thread.start()
+
+    def _put(self, item) -> bool:
+        import queue
+
+        while not self._stop.is_set():
+            try:
+                self._q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _work(self, it):
+        try:
+            for item in it:
+                if not self._put((item, None)):
+                    break
+        except BaseException as exc:  # handed to the consumer
+            self._put((None, exc))
+            return
+        finally:
+            close = getattr(it, "close", None)
+            if close is not None and self._stop.is_set():
+                close()
+        self._put((self._END, None))
+
+    def __iter__(self):
+        return self
+
+    def __next__(self):
+        if self._done:
+            raise StopIteration
+        item, exc = self._q.get()
+        if exc is not None:
+            self._done = True
+            self._thread.join()
+            raise exc
+        if item is self._END:
+            self._done = True
+            self._thread.join()
+            raise StopIteration
+        return item
+
+    def close(self):
+        self._stop.set()
+        self._done = True
+
+    def __del__(self):
+        self._stop.set()
+
+
 def _advect(source, frames, pts, bbox, r, mode, *, store=None, refine_sel=None, refine_radius_px=20.0,
             mask_local=None, quality_radius_px=None):
     """The tracking loop shared by :func:`track_points` and :func:`retrack`.
@@ -198,38 +268,44 @@ def _advect(source, frames, pts, bbox, r, mode, *, store=None, refine_sel=None, 
         reg = PatchRegistration(ref_img, local[sel], refine_radius_px, model="affine", mask=mask_local)
 
     if mode == "reference":
-        warm = None  # (frame, flow fit, registration parameters, ok) of the previous frame
-        # where every point is registered the flow at the point is only a fallback: bilinear is
-        # enough (bicubic would spline-filter the whole field every frame)
-        order = 1 if (reg is not None and sel.all()) else 3
-        for t, flow in source:
-            flow = np.asarray(flow, np.float32)
-            if store is not None:
-                store(t, flow)
-            pos[t] = pts + sample_flow(flow, local, order=order)
-            if t == r:
-                continue
-            img = read_frame(frames, t, bbox) if (reg is not None or qual is not None) else None
-            delta = affine = None
-            if reg is not None:
-                fit = reg.initial_from_flow(flow)
-                if warm is not None and abs(t - warm[0]) == 1:
-                    # warm start: the neighbouring frame's solution moved by the change of the flow
-                    # (only where that solution stayed well inside the accepted step from its flow)
-                    init = np.where(warm[3][:, None], warm[2] + (fit - warm[1]), fit)
-                else:
-                    init = fit
-                res = reg(img, init)
-                agree = np.hypot(*(res.params[:, :2] - fit[:, :2]).T) < 0.5 * reg.max_step_px
-                warm = (t, fit, res.params, res.ok & agree)
-                delta = np.zeros((N, 2))
-                delta[sel] = np.where(res.ok[:, None], res.shift_px - (pos[t][sel] - pts[sel]), 0.0)
-                affine = np.full((N, 6), np.nan)
-                affine[sel] = np.where(res.ok[:, None], res.params[:, :6], np.nan)
-                pos[t] += delta
-                refined[sel] += res.ok
-            if qual is not None:
-                residual[t] = qual.reference_mode(img, flow, delta, affine)
+        if reg is not None:  # the next frame's flow is solved while this frame is registered
+            source = _prefetched(source)
+        try:
+            warm = None  # (frame, flow fit, registration parameters, ok) of the previous frame
+            # where every point is registered the flow at the point is only a fallback: bilinear is
+            # enough (bicubic would spline-filter the whole field every frame)
+            order = 1 if (reg is not None and sel.all()) else 3
+            for t, flow in source:
+                flow = np.asarray(flow, np.float32)
+                if store is not None:
+                    store(t, flow)
+                pos[t] = pts + sample_flow(flow, local, order=order)
+                if t == r:
+                    continue
+                img = read_frame(frames, t, bbox) if (reg is not None or qual is not None) else None
+                delta = affine = None
+                if reg is not None:
+                    fit = reg.initial_from_flow(flow)
+                    if warm is not None and abs(t - warm[0]) == 1:
+                        # warm start: the neighbouring frame's solution moved by the change of the flow
+                        # (only where that solution stayed well inside the accepted step from its flow)
+                        init = np.where(warm[3][:, None], warm[2] + (fit - warm[1]), fit)
+                    else:
+                        init = fit
+                    res = reg(img, init)
+                    agree = np.hypot(*(res.params[:, :2] - fit[:, :2]).T) < 0.5 * reg.max_step_px
+                    warm = (t, fit, res.params, res.ok & agree)
+                    delta = np.zeros((N, 2))
+                    delta[sel] = np.where(res.ok[:, None], res.shift_px - (pos[t][sel] - pts[sel]), 0.0)
+                    affine = np.full((N, 6), np.nan)
+                    affine[sel] = np.where(res.ok[:, None], res.params[:, :6], np.nan)
+                    pos[t] += delta
+                    refined[sel] += res.ok
+                if qual is not None:
+                    residual[t] = qual.reference_mode(img, flow, delta, affine)
+        finally:
+            if isinstance(source, _prefetched):
+                source.close()
         return pos, residual, refined
 
     back: dict[int, np.ndarray] = {}
