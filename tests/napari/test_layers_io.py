@@ -167,6 +167,31 @@ def test_reader_opens_run_folder(tmp_path):
     np.testing.assert_allclose(pkw["features"]["quality"], tr.quality, atol=1e-6)
 
 
+def test_opening_a_results_folder_fills_the_fit_step_from_its_session(make_napari_viewer, tmp_path):
+    """The run folder's session.json (written by eht-vp track from the user's session) carries the
+    fit/loop options: opening the folder shows them in 4. Fit, so the E prior is used again."""
+    from napari_eht_vp._napari.widgets.workflow import WorkflowDock
+    from napari_eht_vp.core.fit.options import DiagnoseOptions, FitOptions
+    from napari_eht_vp.core.rundir import ForceTrace, make_summary, write_run
+    from napari_eht_vp.core.session import Session
+
+    tr = _tracks(T=12)  # enough frames for 3. Model's fit of the run (>= 10)
+    force = ForceTrace(tr.time_s, np.ones(tr.n_frames), np.ones(tr.n_frames), 2.0, 2.0)
+    summary = make_summary("track", fps=25.0, pixel_size_um=1.6, axis_yx=tr.axis_yx.tolist(), reference_frame=0,
+                           pillars={"left": [[50.0, 2.0]], "right": [[50.0, 98.0]]})
+    fit, diag = FitOptions(E_kPa=14.0, max_rows=5), DiagnoseOptions(max_effects=2)
+
+    def session_json(folder):
+        Session(fit=fit, diagnose=diag).save(folder / "session.json", folder=folder)
+
+    run = write_run(tmp_path / "run", tr, force, summary, extra=session_json)
+    viewer = make_napari_viewer()
+    dock = WorkflowDock(viewer)
+    assert dock.fit.fit_form.value() == FitOptions()
+    dock.open_results(run)
+    assert dock.fit.fit_form.value() == fit and dock.fit.diag_form.value() == diag
+
+
 def test_display_magnification_is_drawn_only():
     """Tracks drawn with the motion ×10: the drawn displacement is 10× the true one, the name
     says so, and reading the layer back gives the true positions."""

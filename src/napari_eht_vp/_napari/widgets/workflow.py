@@ -141,6 +141,19 @@ class WorkflowDock(QWidget):
         if state.get("diagnose") is not None:
             self.fit.diag_form.set_value(DiagnoseOptions.from_dict(state["diagnose"]))
 
+    def _fit_options_of_run(self, run_dir):
+        """A results folder's ``session.json`` fit/loop options (e.g. the E prior) fill 4. Fit, as
+        loading that session would; a folder without them leaves the form as it is."""
+        from ...core.session import Session
+
+        path = Path(run_dir) / "session.json"
+        try:
+            s = Session.load(path) if path.is_file() else None
+        except Exception:  # noqa: BLE001 - an unreadable session: the run itself is still shown
+            return
+        if s is not None:
+            self._state_to_steps({"fit": s.fit, "diagnose": s.diagnose})
+
     def _after_track(self, state):
         if state == "done" and self.track.tracks is not None:
             g = self.track.gain()
@@ -167,6 +180,7 @@ class WorkflowDock(QWidget):
         g = self.track.gain()
         self.model.gain = self.fit.gain = g
         self.model.tracks_picker.set_layer(layer)
+        self._fit_options_of_run(sub["run_dir"])
         self.fit.tracks_picker.set_layer(layer)
         self.tabs.setCurrentWidget(self.track)
 
