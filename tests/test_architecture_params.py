@@ -179,7 +179,7 @@ def test_fit_and_loop_option_errors_name_their_form():
     with pytest.raises(InputError) as e:
         FitOptions(E_kPa=500.0)
     assert cli_message(e.value, cmds["loop"]).endswith("Use --E-kPa / --E-range.")
-    assert cli_message(de.value, cmds["loop"]).endswith("Use --session.")  # no flag: the session's entry
+    assert cli_message(de.value, cmds["loop"]) == str(de.value)  # no flag: only the session file sets it
     with pytest.raises(InputError) as e:
         DiagnoseOptions(bic_threshold=-1.0)
     assert cli_message(e.value, cmds["loop"]).endswith("Use --bic-threshold.")

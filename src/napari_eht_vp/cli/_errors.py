@@ -47,8 +47,6 @@ PARAM_FLAGS: dict[str, tuple[str, ...]] = {
     "diagnose.max_effects": ("--max-effects",),
     "diagnose.bic_threshold": ("--bic-threshold",),
     "diagnose.min_heldout_gain": ("--min-heldout-gain",),
-    "fit": ("--session",),  # the session's whole entry
-    "diagnose": ("--session",),
     "pillars.method": ("--pillar-method",),
     "flow.method": ("--method",),
     "flow.mode": ("--mode",),
@@ -79,14 +77,18 @@ PARAM_FLAGS: dict[str, tuple[str, ...]] = {
     # a key ending in "." stands for every param below it that has no entry of its own
     "model.": ("--params",),
     "synthetic.": ("--params",),
-    "fit.": ("--session",),  # fit / loop settings without a flag of their own: the session's "fit" entry
-    "diagnose.": ("--session",),
 }
 
 #: core ``param`` values that no ``eht-vp`` flag sets (why), so the CLI adds nothing for them
 PARAMS_WITHOUT_FLAG: dict[str, str] = {
     "cache": "flow caches are kept and reopened by the napari widgets and by scripts",
     "particles": "the edited virtual particles: the session file or the GUI's 1. Setup",
+    "fit": "the session file's 'fit' entry (FitOptions; the message names the file)",
+    "diagnose": "the session file's 'diagnose' entry (DiagnoseOptions; the message names the file)",
+    "fit.": "fit settings without a flag: the 'fit' entry of the session file (--session; the message names "
+            "the file), Python (FitOptions) or the GUI's 4. Fit",
+    "diagnose.": "loop settings without a flag: the 'diagnose' entry of the session file (--session; the message "
+                 "names the file), Python (DiagnoseOptions) or the GUI's 4. Fit",
     "flow.": "flow solver settings: the session file, Python (FlowParams) or the GUI's 2. Track",
     "grid.": "grid settings without a flag: the session file, Python (GridParams) or the GUI's 1. Setup",
     "pillars.": "pillar settings without a flag: the session file, Python (PillarParams) or the GUI's 1. Setup",
