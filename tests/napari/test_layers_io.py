@@ -192,6 +192,38 @@ def test_opening_a_results_folder_fills_the_fit_step_from_its_session(make_napar
     assert dock.fit.fit_form.value() == fit and dock.fit.diag_form.value() == diag
 
 
+def test_opening_a_results_folder_fills_the_model_step_from_its_session(make_napari_viewer, tmp_path):
+    """A session saved with model parameters (copied by eht-vp track into the run folder): opening
+    the folder shows them in 3. Model, with the run's pillar stiffness, instead of an estimate from
+    the measurement; a folder whose session has no model still gets the estimate."""
+    from napari_eht_vp._napari.widgets.workflow import WorkflowDock
+    from napari_eht_vp.core.model import ModelParams
+    from napari_eht_vp.core.rundir import ForceTrace, make_summary, write_run
+    from napari_eht_vp.core.session import Session
+
+    tr = _tracks(T=12)
+    force = ForceTrace(tr.time_s, np.ones(tr.n_frames), np.ones(tr.n_frames), 2.0, 3.0)
+    model = ModelParams(E_kPa=23.0, thickness_um=150.0, effects={"anisotropy": {"transverse_ratio": 0.4}})
+
+    def run_with(name, session):
+        summary = make_summary("track", fps=25.0, pixel_size_um=1.6, axis_yx=tr.axis_yx.tolist(), reference_frame=0,
+                               pillars={"left": [[50.0, 2.0]], "right": [[50.0, 98.0]]},
+                               pillar_stiffness_uN_per_um=[2.0, 3.0])
+        return write_run(tmp_path / name, tr, force, summary,
+                         extra=lambda folder: session.save(folder / "session.json", folder=folder))
+
+    viewer = make_napari_viewer()
+    dock = WorkflowDock(viewer)
+    try:
+        dock.open_results(run_with("with_model", Session(model=model)))
+        assert dock.model.params() == model.replace(pillar_k_uN_per_um=2.0, pillar_k_right_uN_per_um=3.0)
+        assert not dock.model.runner.running and dock.model.source == "the results folder's session.json"
+        dock.open_results(run_with("without_model", Session()))
+        assert dock.model.runner.running  # no saved model: estimated from the measurement as before
+    finally:
+        dock.stop_workers()
+
+
 def test_display_magnification_is_drawn_only():
     """Tracks drawn with the motion ×10: the drawn displacement is 10× the true one, the name
     says so, and reading the layer back gives the true positions."""

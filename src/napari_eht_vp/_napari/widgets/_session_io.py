@@ -55,6 +55,20 @@ def session_to_state(session) -> dict:
     }
 
 
+def session_of_run(run_dir):
+    """The ``session.json`` of a results folder (what ``eht-vp track`` ran with), or None when the
+    folder has none or it cannot be read (the run itself is still shown)."""
+    from ...core.session import Session
+
+    if run_dir is None:
+        return None
+    path = Path(run_dir) / "session.json"
+    try:
+        return Session.load(path) if path.is_file() else None
+    except Exception:  # noqa: BLE001 - an unreadable session: the run itself is still shown
+        return None
+
+
 def save_session_file(path, state: dict) -> Path:
     return state_to_session(state).save(path)
 

@@ -8,7 +8,9 @@ worker thread.
 Parameters start from the measurement, not from fixed defaults: *Start from the measurement*
 (run automatically when a run is picked) takes the beat rate, activation time, twitch shape,
 stiffness, drag and tension amplitude the fit would start from
-(:func:`core.fit.starts.informed_start`); *4. Fit* pushes its fitted parameters here.
+(:func:`core.fit.starts.informed_start`); *4. Fit* pushes its fitted parameters here. A results
+folder whose ``session.json`` holds model parameters (a session saved with them) shows those
+instead of an estimate.
 
 The simulated nodes appear as a magenta Points layer that follows the current frame, with the
 motion magnified like the tracks (so model and tracked positions are compared at the same
@@ -170,8 +172,9 @@ class ModelWidget(WorkflowWidget):
 
     # -- parameters ------------------------------------------------------------------------------
     def _on_tracks_changed(self, *_):
-        """Prefill the pillar stiffness from the run; estimate the rest from the measurement
-        the first time a run is picked."""
+        """Prefill the pillar stiffness from the run. A results folder whose ``session.json`` has
+        model parameters (saved with the session) shows them; otherwise the rest is estimated
+        from the measurement the first time a run is picked."""
         layer = self.tracks_picker.layer()
         if layer is None:
             return
@@ -179,17 +182,29 @@ class ModelWidget(WorkflowWidget):
             run = L.run_from_layer(layer)
         except Exception:  # noqa: BLE001
             return
+        from ._session_io import session_of_run
+
+        session = session_of_run(run.path)
+        saved = session.model_params() if session is not None and session.model is not None else None
+        p = saved if saved is not None else self.form.value()
         k = run.summary.get("pillar_stiffness_uN_per_um")
         if k is None and run.force is not None and run.force.stiffness_left_uN_per_um:
             k = [run.force.stiffness_left_uN_per_um, run.force.stiffness_right_uN_per_um]
         if k is not None:
             kl, kr = (k, k) if np.isscalar(k) else k
             try:
-                p = self.form.value().replace(pillar_k_uN_per_um=float(kl),
-                                              pillar_k_right_uN_per_um=None if np.isclose(kl, kr) else float(kr))
-                self.form.set_value(p)
+                p = p.replace(pillar_k_uN_per_um=float(kl),
+                              pillar_k_right_uN_per_um=None if np.isclose(kl, kr) else float(kr))
             except Exception:  # noqa: BLE001
                 pass
+        if saved is not None:  # the user's parameters of this run: not replaced by an estimate
+            self._started_for = run
+            self.set_params(p, "the results folder's session.json")
+            return
+        try:
+            self.form.set_value(p)
+        except Exception:  # noqa: BLE001
+            pass
         if self._started_for is not run and run.summary.get("pillars") and not self.runner.running:
             self._started_for = run
             self.start_from_measurement()

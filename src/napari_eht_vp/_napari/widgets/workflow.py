@@ -15,7 +15,8 @@ The dock also connects the steps:
 * the session file (1. Setup ▸ Save/Load session) holds the flow and beat settings of 2. Track and
   the parameters of 3. Model too: saved from those forms, shown in them when loaded;
 * a results folder opened with *Open results folder…* (or File ▸ Open Folder) is shown by every
-  step: recording, ROI, pillars, particles, tracks, force plot and beat table.
+  step: recording, ROI, pillars, particles, tracks, force plot and beat table; the model parameters
+  and fit/loop options of its ``session.json`` (when it has them) fill 3. Model and 4. Fit.
 
 At start it warms napari's Shapes-layer compilation (numba) in a background thread, so that
 the first ROI does not freeze the window (measured: the first Shapes layer took 5.8 s on the
@@ -143,14 +144,11 @@ class WorkflowDock(QWidget):
 
     def _fit_options_of_run(self, run_dir):
         """A results folder's ``session.json`` fit/loop options (e.g. the E prior) fill 4. Fit, as
-        loading that session would; a folder without them leaves the form as it is."""
-        from ...core.session import Session
+        loading that session would; a folder without them leaves the form as it is (3. Model
+        shows the session's model parameters itself: :meth:`ModelWidget._on_tracks_changed`)."""
+        from ._session_io import session_of_run
 
-        path = Path(run_dir) / "session.json"
-        try:
-            s = Session.load(path) if path.is_file() else None
-        except Exception:  # noqa: BLE001 - an unreadable session: the run itself is still shown
-            return
+        s = session_of_run(run_dir)
         if s is not None:
             self._state_to_steps({"fit": s.fit, "diagnose": s.diagnose})
 
