@@ -37,8 +37,8 @@ from scipy import ndimage as ndi
 
 from .errors import InputError
 from .frames import n_frames, read_frame
-from .registration import (gaussian_kernel, gaussian_smooth, spline_coefficients, spline_coefficients_in_boxes,
-                           spline_sample)
+from .registration import (box_work, gaussian_kernel, gaussian_smooth, spline_coefficients,
+                           spline_coefficients_in_boxes, spline_sample)
 
 __all__ = ["BackgroundMotion", "background_mask", "measure_background_motion"]
 
@@ -237,6 +237,7 @@ class _Registration:
         self.boxes = _pixel_boxes(pix)
         self.pad = (gaussian_kernel(self.smooth).size - 1) // 2 + _SPLINE_PAD_PX
         self._coef = np.zeros(self.shape, np.float64)
+        self._work = None  # scratch of the crops' filter, kept between frames
 
     def _prepare(self, img):
         s = gaussian_smooth(img, self.smooth) if self.smooth > 0 else img  # = ndi.gaussian_filter
@@ -250,7 +251,8 @@ class _Registration:
         lim = np.array([Y, Y, X, X])
         inner = np.clip(b + np.array([-g, g, -g, g]), 0, lim)
         outer = np.clip(inner + np.array([-self.pad, self.pad, -self.pad, self.pad]), 0, lim)
-        return spline_coefficients_in_boxes(img, outer, inner, self.smooth, out=self._coef)
+        self._work = box_work(outer, self._work)
+        return spline_coefficients_in_boxes(img, outer, inner, self.smooth, out=self._coef, work=self._work)
 
     def register(self, img, d0, max_iter: int = 10, tol_px: float = 1e-4):
         """(d (2,), gain, offset, warped values (n,)) for frame ``img`` from start ``d0``."""

@@ -46,7 +46,8 @@ from .frames import release_pages
 from .geometry import disc_offsets
 
 __all__ = ["MODELS", "PatchRegistration", "CropRegistration", "RegistrationResult", "spline_coefficients",
-           "gaussian_smooth", "central_gradient", "affine_fit", "spline_coefficients_in_boxes", "spline_sample", "gaussian_kernel"]
+           "gaussian_smooth", "central_gradient", "affine_fit", "spline_coefficients_in_boxes", "spline_sample",
+           "gaussian_kernel", "box_work"]
 
 #: registration models accepted by :class:`PatchRegistration`
 MODELS = ("affine", "translation")
@@ -104,42 +105,54 @@ _Z = math.sqrt(3.0) - 2.0
 _HORIZON = int(math.ceil(math.log(1e-18) / math.log(abs(_Z))))
 
 
+#: rows filtered together by :func:`_spline_prefilter_rows` (independent recursions interleaved)
+_ROW_BLOCK = 8
+
+
 @njit(cache=True, nogil=True)
 def _spline_prefilter_rows(a):
-    """Cubic B-spline prefilter (mirror boundary) along axis 1, in place."""
+    """Cubic B-spline prefilter (mirror boundary) along axis 1, in place. The recursions of
+    :data:`_ROW_BLOCK` rows advance together (each row's arithmetic is unchanged: the same
+    values bit for bit; one row's recursion is latency-bound, several overlap)."""
     z = _Z
     H, W = a.shape
     if W == 1:
         return
     lam = (1.0 - z) * (1.0 - 1.0 / z)
-    for i in range(H):
-        for j in range(W):
-            a[i, j] *= lam
-        # causal start: Σ zᵏ s[k] over the mirrored line (period 2W−2)
-        if W <= _HORIZON:
-            zn = z ** (W - 1)
-            iz = 1.0 / z
-            z2n = zn * zn * iz
-            s = a[i, 0] + zn * a[i, W - 1]
-            zk = z
-            for k in range(1, W - 1):
-                s += (zk + z2n) * a[i, k]
-                z2n *= iz
-                zk *= z
-            c0 = s / (1.0 - zn * zn)
-        else:
-            s = a[i, 0]
-            zk = z
-            for k in range(1, _HORIZON):
-                s += zk * a[i, k]
-                zk *= z
-            c0 = s
-        a[i, 0] = c0
+    f = z / (z * z - 1.0)
+    for i0 in range(0, H, _ROW_BLOCK):
+        i1 = min(i0 + _ROW_BLOCK, H)
+        for i in range(i0, i1):
+            for j in range(W):
+                a[i, j] *= lam
+            # causal start: Σ zᵏ s[k] over the mirrored line (period 2W−2)
+            if W <= _HORIZON:
+                zn = z ** (W - 1)
+                iz = 1.0 / z
+                z2n = zn * zn * iz
+                s = a[i, 0] + zn * a[i, W - 1]
+                zk = z
+                for k in range(1, W - 1):
+                    s += (zk + z2n) * a[i, k]
+                    z2n *= iz
+                    zk *= z
+                c0 = s / (1.0 - zn * zn)
+            else:
+                s = a[i, 0]
+                zk = z
+                for k in range(1, _HORIZON):
+                    s += zk * a[i, k]
+                    zk *= z
+                c0 = s
+            a[i, 0] = c0
         for j in range(1, W):
-            a[i, j] += z * a[i, j - 1]
-        a[i, W - 1] = (z / (z * z - 1.0)) * (z * a[i, W - 2] + a[i, W - 1])
+            for i in range(i0, i1):
+                a[i, j] += z * a[i, j - 1]
+        for i in range(i0, i1):
+            a[i, W - 1] = f * (z * a[i, W - 2] + a[i, W - 1])
         for j in range(W - 2, -1, -1):
-            a[i, j] = z * (a[i, j + 1] - a[i, j])
+            for i in range(i0, i1):
+                a[i, j] = z * (a[i, j + 1] - a[i, j])
 
 
 @njit(cache=True, nogil=True)
@@ -217,23 +230,38 @@ def gaussian_kernel(sigma_px: float) -> np.ndarray:
     return k / k.sum()
 
 
-def spline_coefficients_in_boxes(image, outer, inner, smooth_px: float = 0.0, out=None) -> np.ndarray:
+def spline_coefficients_in_boxes(image, outer, inner, smooth_px: float = 0.0, out=None, work=None) -> np.ndarray:
     """:func:`spline_coefficients` (of the image smoothed by σ = ``smooth_px``) where they are
     needed only: inside the boxes ``inner`` (K, 4) = (y0, y1, x0, x1), each computed on its crop
     ``outer`` (the box grown by a pad, clipped to the image). Where a crop meets the image border
     the boundary rules are the full image's (reflect for the Gaussian, mirror for the spline);
     inside the image, the crop edge's error decays as 0.268ᵏ over the k px of pad (k ≥ 20 after
     the Gaussian's radius: < 1e-11 relative). ``out``: a float64 array of the image's shape
-    (reused; left as it was outside the boxes). One compiled call for all boxes."""
+    (reused; left as it was outside the boxes); ``work``: a 1-D float64 scratch array to reuse
+    (grown when too small; pass the returned one back, see :func:`box_work`). One compiled call
+    for all boxes."""
     a = np.asarray(image)
     if a.ndim != 2:
         raise InputError(f"spline_coefficients_in_boxes: expected a 2-D image, got shape {a.shape}.")
     if out is None:
         out = np.zeros(a.shape, np.float64)
     k = gaussian_kernel(smooth_px)
-    _box_coefficients(np.ascontiguousarray(a, np.float64), np.ascontiguousarray(outer, np.int64),
-                      np.ascontiguousarray(inner, np.int64), k, out)
+    outer = np.ascontiguousarray(outer, np.int64)
+    work = box_work(outer, work)
+    _box_coefficients(np.ascontiguousarray(a, np.float64), outer, np.ascontiguousarray(inner, np.int64), k, out,
+                      work)
     return out
+
+
+def box_work(outer, work=None) -> np.ndarray:
+    """Scratch for :func:`spline_coefficients_in_boxes` on the crops ``outer`` (K, 4): ``work``
+    when it is large enough, else a new one (keep it: a reused buffer spares the page faults of
+    fresh memory every frame)."""
+    o = np.asarray(outer, np.int64).reshape(-1, 4)
+    need = 2 * int(max([(y1 - y0) * (x1 - x0) for y0, y1, x0, x1 in o if y1 > y0 and x1 > x0], default=1))
+    if work is None or work.size < need or work.dtype != np.float64:
+        work = np.empty(need, np.float64)
+    return work
 
 
 def spline_sample(coef, points_yx, out=None) -> np.ndarray:
@@ -329,9 +357,10 @@ def _reflect(i, n):
 
 
 @njit(cache=True, nogil=True)
-def _box_coefficients(img, outer, inner, k, out):
+def _box_coefficients(img, outer, inner, k, out, work):
     """Gaussian (kernel k, reflect) then cubic-spline prefilter (mirror) of every crop ``outer``;
-    the part inside ``inner`` written into ``out`` (see :func:`spline_coefficients_in_boxes`)."""
+    the part inside ``inner`` written into ``out`` (see :func:`spline_coefficients_in_boxes`).
+    ``work``: float64 scratch of at least twice the largest crop's pixels."""
     r = (k.size - 1) // 2
     for b in range(outer.shape[0]):
         y0, y1, x0, x1 = outer[b, 0], outer[b, 1], outer[b, 2], outer[b, 3]
@@ -339,24 +368,32 @@ def _box_coefficients(img, outer, inner, k, out):
         W = x1 - x0
         if H <= 0 or W <= 0:
             continue
-        tmp = np.empty((H, W))
+        tmp = work[:H * W].reshape((H, W))
         if r == 0:
             for i in range(H):
                 for j in range(W):
                     tmp[i, j] = img[y0 + i, x0 + j]
         else:
-            rows = np.empty((H, W))
+            rows = work[H * W:2 * H * W].reshape((H, W))
             for i in range(H):
                 src = img[y0 + i]
+                dst = rows[i]
                 for j in range(W):
-                    s = 0.0
                     if r <= j < W - r:
-                        for t in range(-r, r + 1):
-                            s += k[t + r] * src[x0 + j + t]
+                        dst[j] = 0.0
                     else:
+                        s = 0.0
                         for t in range(-r, r + 1):
                             s += k[t + r] * src[x0 + _reflect(j + t, W)]
-                    rows[i, j] = s
+                        dst[j] = s
+                # the interior: tap by tap over the row (the same sum per pixel; indices from
+                # range() only, so the compiler vectorises: no negative-index wrap-around checks)
+                inner_dst = dst[r:]
+                for t in range(2 * r + 1):
+                    kt = k[t]
+                    tap = src[x0 + t:]
+                    for j in range(W - 2 * r):
+                        inner_dst[j] += kt * tap[j]
             for i in range(H):
                 for j in range(W):
                     tmp[i, j] = 0.0
