@@ -172,7 +172,8 @@ def test_csv_units_mean_sd_rows_and_dict(tmp_path):
     beats_to_csv(tmp_path / "beats.csv", res)
     rows = list(csv.reader((tmp_path / "beats.csv").open()))
     head = rows[0]
-    for h in ("active_force_uN", "diastolic_force_uN", "peak_force_uN", "max_contraction_velocity_uN_per_s",
+    assert "diastolic_force_uN" not in head  # the per-beat baseline at onset, not summary.json's lowest force
+    for h in ("active_force_uN", "diastolic_force_at_onset_uN", "peak_force_uN", "max_contraction_velocity_uN_per_s",
               "rate_bpm", "interval_s", "rmssd_s", "active_stress_mN_per_mm2", "work_nJ", "signal", "note"):
         assert h in head, h
     unitless = {"beat", "signal", "complete", "irregular", "note"}

@@ -51,9 +51,10 @@ def test_rest_is_the_most_relaxed_state(unrelaxed):
     assert all(dl[f] < 0.02 for f in rest["relaxed_frames"])  # truly relaxed frames
     # the flow uses the same rest frame: the VP displacement is zero there
     assert res.tracks.reference_frame == rest["reference_frame"]
-    # the diastolic level (lowest force between beats) is reported and matches the truth's
+    # the lowest force between beats is reported under its own name and matches the truth's
     between = [truth[int(a):int(b)].min() for a, b in zip(res.beats["force"].peaks[:-1], res.beats["force"].peaks[1:])]
-    assert rest["diastolic_force_uN"] == pytest.approx(np.median(between), abs=0.02 * truth.max())
+    assert rest["lowest_force_between_beats_uN"] == pytest.approx(np.median(between), abs=0.02 * truth.max())
+    assert "diastolic_force_uN" not in rest  # beats.csv's per-beat diastolic_force_at_onset_uN is another quantity
 
 
 def test_pinned_rest_frame_is_the_zero(unrelaxed):

@@ -21,7 +21,12 @@ Definitions
   estimate, used to find the beats, goes through the mean of the lowest 20 % of each
   inter-beat interval. ``detrend=False``: the global 5th percentile.
 * **diastolic** value of a beat: the baseline at its onset (the passive level, relative to the
-  zero of the signal — for force, relative to the rest frame that defines zero deflection).
+  zero of the signal — for force, relative to the rest frame that defines zero deflection); in
+  ``beats.csv`` ``diastolic_force_at_onset_uN`` (``diastolic_<quantity>_at_onset_<unit>``). Not
+  the recording's ``lowest_force_between_beats_uN`` of ``summary.json`` (the pillar rest state's
+  median of the lowest values between beats, see :mod:`core.pipeline`): the baseline goes
+  through the quiet samples only (below 5 % of A), so it misses a level the tissue never relaxes
+  below between beats, which that minimum shows (docs/beats.md has the figures).
 * **amplitude** A (``active``): peak minus the baseline at the peak; **peak_value**: the peak
   itself (diastolic + active).
 * **onset**: the last time before the peak at which the corrected signal rises through
@@ -253,7 +258,7 @@ def beat_columns(result: BeatResult) -> list[tuple[str, str]]:
     """(key, CSV header) pairs for ``result``: every header carries its unit."""
     q, u = result.quantity, result.unit or "units"
     heads = {
-        "peak_value": f"peak_{q}_{u}", "diastolic": f"diastolic_{q}_{u}", "amplitude": f"active_{q}_{u}",
+        "peak_value": f"peak_{q}_{u}", "diastolic": f"diastolic_{q}_at_onset_{u}", "amplitude": f"active_{q}_{u}",
         "max_contraction_velocity": f"max_contraction_velocity_{u}_per_s",
         "max_relaxation_velocity": f"max_relaxation_velocity_{u}_per_s",
     }

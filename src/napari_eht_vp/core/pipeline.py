@@ -605,7 +605,7 @@ def _beats(st: _TrackState) -> None:
 
 
 def _warnings(st: _TrackState) -> None:
-    """Run-level warnings: most VPs doubtful; the rest state and the diastolic level."""
+    """Run-level warnings: most VPs doubtful; the rest state and the lowest level between beats."""
     msg = doubtful_warning(st.tracks.quality, DOUBTFUL_QUALITY)
     if msg:
         warn(msg, st.warnings)
@@ -613,13 +613,16 @@ def _warnings(st: _TrackState) -> None:
         sig = st.force.force_uN if st.force.has_force else 0.5 * (st.force.deflection_left_um
                                                                    + st.force.deflection_right_um)
         b = st.beat_results.get("force") or st.beat_results.get("deflection")
-        st.rest["diastolic_" + ("force_uN" if st.force.has_force else "deflection_um")] = _diastolic_level(
-            sig, b.peaks if b is not None else [])
+        key = "lowest_force_between_beats_uN" if st.force.has_force else "lowest_deflection_between_beats_um"
+        st.rest[key] = _lowest_between_beats(sig, b.peaks if b is not None else [])
 
 
-def _diastolic_level(signal, peaks) -> float | None:
+def _lowest_between_beats(signal, peaks) -> float | None:
     """Median over the intervals before each beat of the lowest (3-frame median) value: the
-    level the tissue relaxes to between beats, relative to the rest level (None without beats)."""
+    level the tissue relaxes to between beats, relative to the rest level (None without beats).
+    ``summary.json`` ``pillar_tracking.rest.lowest_force_between_beats_uN`` (was
+    ``diastolic_force_uN``); not beats.csv's per-beat ``diastolic_force_at_onset_uN``, the
+    drift baseline (median of the quiet samples) at each beat's onset (:mod:`core.beats`)."""
     x = np.asarray(signal, float)
     peaks = [int(p) for p in np.asarray(peaks, int)]
     if not peaks:

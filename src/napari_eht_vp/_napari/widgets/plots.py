@@ -208,7 +208,7 @@ BEAT_FIRST = ("beat", "rate_bpm", "amplitude", "time_to_peak_s", "rt50_s", "rt90
 BEAT_HIDDEN = ("signal", "complete", "irregular", "note")
 _BEAT_LABELS = {
     "beat": "beat", "rate_bpm": "rate\n(beats/min)", "rate_hz": "rate\n(Hz)", "amplitude": "amplitude",
-    "peak_value": "peak", "diastolic": "diastolic", "time_to_peak_s": "time to\npeak (s)",
+    "peak_value": "peak", "diastolic": "diastolic\nat onset", "time_to_peak_s": "time to\npeak (s)",
     "contraction_time_s": "contraction\ntime (s)", "rt50_s": "RT50\n(s)", "rt90_s": "RT90\n(s)",
     "duration_50_s": "duration at\n50 % (s)", "duration_90_s": "duration at\n90 % (s)", "onset_s": "onset\n(s)",
     "peak_s": "peak at\n(s)", "interval_s": "interval\n(s)", "fwhm_s": "FWHM\n(s)",
