@@ -155,6 +155,15 @@ def test_hyperstack_channel_and_z_selection(tmp_path):
     assert v.fps == pytest.approx(2.0)
     with pytest.raises(VideoReadError, match="out of range"):
         read_video(p, channel=5, z=0)
+    # what a front end must offer to choose (the GUI's channel / z-plane fields)
+    from napari_eht_vp.core.video import stack_planes
+
+    assert stack_planes(p) == {"channel": 2, "z": 3}
+    for axes, arr, planes in (("TCYX", data[:, 0], {"channel": 2}), ("TZYX", data[:, :, 0], {"z": 3}),
+                              ("TYX", data[:, 0, 0], {}), ("CYX", data[0, 0], {})):  # CYX: C is read as time
+        tifffile.imwrite(tmp_path / f"{axes}.tif", arr, imagej=True, metadata={"axes": axes})
+        assert stack_planes(tmp_path / f"{axes}.tif") == planes, axes
+    assert stack_planes(tmp_path) == {}
 
 
 def test_4d_stack_names_axes(tmp_path):

@@ -171,3 +171,54 @@ def test_track_without_fps_names_the_setup_field(make_napari_viewer, qtbot, text
     w.image_picker.set_layer(viewer.layers["movie"])
     w.run()
     assert "frame rate is empty" in w.runner.status.text() and "50 frames/s" in w.runner.status.text()
+
+
+def test_a_multi_channel_z_stack_gets_a_channel_and_z_plane_choice(make_napari_viewer, qtbot, tmp_path):
+    """A 5-D TIFF (T, Z, C, Y, X) opens at channel 0 / z-plane 0 with the two fields shown in
+    1. Setup; picking channel 2, z-plane 1 shows those frames, and the session (file and Track's)
+    carries the choice like eht-vp track --channel 2 --z 1; a plain stack shows no fields."""
+    import tifffile
+
+    from napari_eht_vp._napari.reader import get_reader
+    from napari_eht_vp._napari.widgets.setup import SetupWidget
+    from napari_eht_vp._napari.widgets.track import TrackWidget
+    from napari_eht_vp.core.session import Session
+
+    rng = np.random.default_rng(1)
+    stack = rng.integers(0, 200, (5, 2, 3, 24, 32)).astype(np.uint8)  # T, Z, C, Y, X: every plane differs
+    path = tmp_path / "stack.tif"
+    tifffile.imwrite(path, stack, imagej=True, metadata={"axes": "TZCYX", "finterval": 0.02})
+    viewer = make_napari_viewer()
+    w = SetupWidget(viewer)
+    qtbot.addWidget(w)
+    for data, kwargs, kind in get_reader(str(path))(str(path)):
+        getattr(viewer, f"add_{kind}")(data, **kwargs)
+    img = viewer.layers["stack"]
+    np.testing.assert_array_equal(np.asarray(img.data[:]), stack[:, 0, 0])
+    assert not w.planes_box.isHidden() and not w.plane_spins["channel"].isHidden()
+    assert (w.plane_spins["channel"].maximum(), w.plane_spins["z"].maximum()) == (2, 1)
+    w.plane_spins["channel"].setValue(2)
+    w.plane_spins["z"].setValue(1)
+    np.testing.assert_array_equal(np.asarray(img.data[:]), stack[:, 1, 2])
+    s = w.session()
+    assert (s.channel, s.z) == (2, 1)
+    w.pixel_size.setValue(1.5)
+    w.apply_metadata()
+    t = TrackWidget(viewer)
+    qtbot.addWidget(t)
+    assert (t.session().channel, t.session().z) == (2, 1)
+    # the saved session reopens the same plane in a fresh viewer
+    w.save_session(tmp_path / "s.json")
+    assert (Session.load(tmp_path / "s.json").channel, Session.load(tmp_path / "s.json").z) == (2, 1)
+    viewer2 = make_napari_viewer()
+    w2 = SetupWidget(viewer2)
+    qtbot.addWidget(w2)
+    w2.load_session(tmp_path / "s.json")
+    np.testing.assert_array_equal(np.asarray(w2.image_layer().data[:]), stack[:, 1, 2])
+    assert w2.plane_spins["channel"].value() == 2 and w2.plane_spins["z"].value() == 1
+    # a plain (T, Y, X) stack: no fields
+    tifffile.imwrite(tmp_path / "plain.tif", stack[:, 0, 0], imagej=True, metadata={"axes": "TYX"})
+    for data, kwargs, kind in get_reader(str(tmp_path / "plain.tif"))(str(tmp_path / "plain.tif")):
+        layer = getattr(viewer2, f"add_{kind}")(data, **kwargs)
+    w2.image_picker.set_layer(layer)
+    assert w2.planes_box.isHidden() and w2.session().channel is None

@@ -90,16 +90,40 @@ def spatial_scale(pixel_size_um: float | None, ndim: int) -> tuple[float, ...]:
 
 
 # -- images -------------------------------------------------------------------------------------
-def video_layer_data(video, name: str | None = None) -> LayerData:
-    """Image layer data for a :class:`napari_eht_vp.core.video.Video` (lazy data kept)."""
+def video_layer_data(video, name: str | None = None, planes: dict | None = None) -> LayerData:
+    """Image layer data for a :class:`napari_eht_vp.core.video.Video` (lazy data kept).
+    ``planes``: the channel / z-plane choice of a 4-D/5-D stack, ``{"channel": (index, count),
+    "z": (index, count)}`` (kept as ``metadata["eht_vp"]["planes"]``; 1. Setup shows the choice)."""
     data = video.data
     name = name or (Path(video.path).stem if getattr(video, "path", None) else "recording")
     meta = with_meta(
         {}, fps=video.fps, pixel_size_um=video.pixel_size_um, file_fps=video.fps, file_pixel_size_um=video.pixel_size_um,
         path=str(video.path) if getattr(video, "path", None) else None, role="image",
+        **({"planes": {k: [int(i), int(n)] for k, (i, n) in planes.items()}} if planes else {}),
     )
     kwargs = {"name": name, "metadata": meta, "scale": spatial_scale(video.pixel_size_um, np.ndim(data))}
     return data, kwargs, "image"
+
+
+def read_recording(path, channel: int | None = None, z: int | None = None):
+    """``(video, planes)`` of the recording at ``path``, or None when it cannot be read. A 4-D/5-D
+    TIFF stack is read at the given ``channel`` / ``z`` (0 where not given); ``planes`` is then
+    ``{"channel": (index, count), ...}`` for :func:`video_layer_data`, else None."""
+    from ..core.video import stack_planes, try_read_video
+
+    counts = stack_planes(path)
+    chosen = {"channel": channel, "z": z}
+    planes = {k: (int(chosen[k] or 0), n) for k, n in counts.items()}
+    video = try_read_video(path, **{k: i for k, (i, _) in planes.items()})
+    if video is None:
+        return None
+    return video, (planes or None)
+
+
+def chosen_planes(metadata: dict | None) -> dict:
+    """``{"channel": i, "z": j}`` chosen for the recording of an image layer (only the axes the
+    file has; empty for a plain stack): what the session file's ``channel`` / ``z`` hold."""
+    return {k: int(v[0]) for k, v in (eht_meta(metadata).get("planes") or {}).items()}
 
 
 def video_from_layer(data, metadata: dict | None, scale=None, fps=None, pixel_size_um=None):

@@ -85,7 +85,6 @@ def run_folder_layers(run_dir, gain: float | None = None) -> list:
     magnification of the motion (None: automatic)."""
     from ..core.rundir import read_run
     from ..core.session import Session
-    from ..core.video import try_read_video
 
     p = Path(run_dir)
     run = read_run(p)
@@ -102,10 +101,11 @@ def run_folder_layers(run_dir, gain: float | None = None) -> list:
     layers = []
     video_path, named = resolve_video(p, session, summary)
     if video_path is not None:
-        video = try_read_video(video_path)
-        if video is not None:
-            video = video.with_metadata(fps=fps, pixel_size_um=px)
-            data, kwargs, kind = L.video_layer_data(video)
+        got = L.read_recording(video_path, channel=session.channel if session is not None else None,
+                               z=session.z if session is not None else None)
+        if got is not None:
+            video = got[0].with_metadata(fps=fps, pixel_size_um=px)
+            data, kwargs, kind = L.video_layer_data(video, planes=got[1])
             extra = {}
             if session is not None:
                 pp = session.pillars.to_dict()

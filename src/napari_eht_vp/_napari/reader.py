@@ -4,7 +4,9 @@ and run folders.
 ``get_reader`` does only cheap checks and returns ``None`` for anything it cannot open,
 so napari can try other readers; an ND2/CZI file whose optional reader library is missing
 gets a reader that raises the error naming the extra to install. Recordings become an image layer with
-``scale = (1, µm/px, µm/px)`` and ``metadata["eht_vp"] = {fps, pixel_size_um, path}``.
+``scale = (1, µm/px, µm/px)`` and ``metadata["eht_vp"] = {fps, pixel_size_um, path}``; a
+multi-channel / multi-plane TIFF stack (4-D, 5-D) opens at channel 0 / z-plane 0, the choice in
+``metadata["eht_vp"]["planes"]`` (1. Setup ▸ channel / z-plane picks another).
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ def get_reader(path):
 
 
 def _video_reader(p: Path):
-    from ..core.video import missing_extra, try_read_video
+    from ..core.video import missing_extra
 
     missing = missing_extra(p)
     if missing is not None:
@@ -61,17 +63,19 @@ def _video_reader(p: Path):
             raise missing
 
         return explain
+    from ._layers import read_recording
+
     try:
-        video = try_read_video(p)
+        got = read_recording(p)  # a 4-D/5-D TIFF stack: channel 0 / z-plane 0 (1. Setup picks another)
     except Exception:  # noqa: BLE001 - a reader must never raise while probing
         return None
-    if video is None:
+    if got is None:
         return None
 
     def reader(_path):
         from ._layers import video_layer_data
 
-        return [video_layer_data(video)]
+        return [video_layer_data(got[0], planes=got[1])]
 
     return reader
 

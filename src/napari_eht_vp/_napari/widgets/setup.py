@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 from qtpy.QtCore import Signal
-from qtpy.QtWidgets import QComboBox, QDoubleSpinBox, QFileDialog, QLabel, QVBoxLayout, QWidget
+from qtpy.QtWidgets import QComboBox, QDoubleSpinBox, QFileDialog, QLabel, QSpinBox, QVBoxLayout, QWidget
 
 from .. import _layers as L
 from ._base import WorkflowWidget, form_layout, button, row, section_label
@@ -93,6 +93,22 @@ class SetupWidget(WorkflowWidget):
                                             "from the file when it stores one.")
         self.fps.editingFinished.connect(self.apply_metadata)
         self.pixel_size.editingFinished.connect(self.apply_metadata)
+        # the plane of a multi-channel / multi-plane (4-D, 5-D) stack: shown only for such a file
+        self.planes_box = QWidget()
+        self._planes_form = form_layout(self.planes_box)
+        self._planes_form.setContentsMargins(0, 0, 0, 0)
+        self.plane_spins: dict[str, QSpinBox] = {}
+        for key, label, tip in (("channel", "channel", "The file holds several channels (C axis): the one to "
+                                                       "analyse (0 = the first; eht-vp track --channel)."),
+                                ("z", "z-plane", "The file holds several z-planes (Z axis): the one to analyse "
+                                                 "(0 = the first; eht-vp track --z).")):
+            spin = QSpinBox()
+            spin.setToolTip(tip)
+            spin.setKeyboardTracking(False)
+            spin.valueChanged.connect(lambda *_: self.apply_planes())
+            self.plane_spins[key] = spin
+            self._planes_form.addRow(label, spin)
+        self.planes_box.setVisible(False)
 
         # pillars
         self.pillar_picker = LayerPicker(napari_viewer, nl.Points, role="pillars", allow_none=True)
@@ -151,6 +167,7 @@ class SetupWidget(WorkflowWidget):
         form.addRow("frame rate", self.fps)
         form.addRow("pixel size", self.pixel_size)
         lay.addLayout(form)
+        lay.addWidget(self.planes_box)
 
         lay.addWidget(section_label("Pillars"))
         pf = form_layout()
@@ -187,6 +204,7 @@ class SetupWidget(WorkflowWidget):
 
     def _on_image_changed(self, *_):
         layer = self.image_layer()
+        self._show_planes(layer)
         if layer is None:
             self.file_label.setText("Open a recording (File ▸ Open) or the sample (File ▸ Open Sample).")
             return
@@ -211,6 +229,46 @@ class SetupWidget(WorkflowWidget):
                 self.grid_form.set_value(GridParams.from_dict(sub["grid_params"]))
             except Exception:  # noqa: BLE001
                 pass
+
+    def _show_planes(self, layer):
+        """The channel / z-plane fields: shown for a 4-D/5-D stack, set to the plane on screen."""
+        planes = (L.eht_meta(layer.metadata).get("planes") or {}) if layer is not None else {}
+        for key, spin in self.plane_spins.items():
+            spin.blockSignals(True)
+            if key in planes:
+                spin.setRange(0, int(planes[key][1]) - 1)
+                spin.setValue(int(planes[key][0]))
+                spin.setSuffix(f"  of 0–{int(planes[key][1]) - 1}")
+            spin.blockSignals(False)
+            spin.setVisible(key in planes)
+            self._planes_form.labelForField(spin).setVisible(key in planes)
+        self.planes_box.setVisible(bool(planes))
+
+    def apply_planes(self, **chosen):
+        """Show (and analyse) another channel / z-plane of the 4-D/5-D stack: the image layer's
+        frames are read again at the plane chosen in the fields (or given: ``channel=``, ``z=``);
+        the ROI, pillars and particles stay."""
+        layer = self.image_layer()
+        if layer is None:
+            return
+        sub = L.eht_meta(layer.metadata)
+        planes = sub.get("planes") or {}
+        want = {k: int(chosen.get(k, self.plane_spins[k].value())) for k in planes}
+        if not planes or not sub.get("path") or want == L.chosen_planes(layer.metadata):
+            return
+        from ...core.video import read_video
+
+        try:
+            video = read_video(sub["path"], **want)
+        except Exception as exc:  # noqa: BLE001 - e.g. the file changed on disk
+            self.runner.report_error(exc)
+            self._show_planes(layer)
+            return
+        layer.data = video.data
+        layer.metadata = L.with_meta(layer.metadata, planes={k: [want[k], int(planes[k][1])] for k in planes})
+        self._show_planes(layer)
+        words = ", ".join(f"{'channel' if k == 'channel' else 'z-plane'} {v}" for k, v in want.items())
+        self.status.show_ok(f"Showing {words} of {Path(sub['path']).name}.")
 
     def physical(self) -> tuple[float | None, float | None]:
         """(fps, µm/px) as entered (None when unknown)."""
@@ -505,7 +563,7 @@ class SetupWidget(WorkflowWidget):
         return {
             "flow": sub.get("flow_params"), "beats": sub.get("beat_params"), "model": sub.get("model_params"),
             "fit": sub.get("fit_options"), "diagnose": sub.get("diagnose_options"),
-            "video_path": sub.get("path"),
+            "video_path": sub.get("path"), **(L.chosen_planes(layer.metadata) if layer is not None else {}),
             "fps": fps, "pixel_size_um": px, "roi": self.roi(), "grid": self.grid_params(),
             "particles": parts, "pillars": pillars, "pillar_params": self.pillar_params(),
             **self._step_params(),
@@ -549,7 +607,7 @@ class SetupWidget(WorkflowWidget):
         except Exception as exc:  # noqa: BLE001
             self.runner.report_error(exc)
             return None
-        if not self._ensure_video(state.get("video_path"), state.get("fps"), state.get("pixel_size_um")):
+        if not self._ensure_video(state.get("video_path"), state.get("fps"), state.get("pixel_size_um"), state):
             self._pending_state = state
             self.locate_button.setVisible(True)
             from ...core.errors import InputError
@@ -575,7 +633,7 @@ class SetupWidget(WorkflowWidget):
         if state is None:
             return None
         state = dict(state, video_path=str(path))
-        if not self._ensure_video(state["video_path"], state.get("fps"), state.get("pixel_size_um")):
+        if not self._ensure_video(state["video_path"], state.get("fps"), state.get("pixel_size_um"), state):
             from ...core.errors import InputError
 
             self.runner.report_error(InputError(f"This file cannot be opened as a recording: {path}"))
@@ -589,7 +647,7 @@ class SetupWidget(WorkflowWidget):
     def apply_state(self, state: dict):
         """Show a state dict (as from :meth:`state`) in the layers and editors (the recording
         must be open: see :meth:`load_session`)."""
-        self._ensure_video(state.get("video_path"), state.get("fps"), state.get("pixel_size_um"))
+        self._ensure_video(state.get("video_path"), state.get("fps"), state.get("pixel_size_um"), state)
         if state.get("fps"):
             self.fps.setValue(float(state["fps"]))
         if state.get("pixel_size_um"):
@@ -618,24 +676,25 @@ class SetupWidget(WorkflowWidget):
             self.set_particles(state["particles"])
         self.state_applied.emit(state)
 
-    def _ensure_video(self, path, fps=None, pixel_size_um=None) -> bool:
-        """Pick (or open) the recording at ``path``; False when it cannot be found or read."""
+    def _ensure_video(self, path, fps=None, pixel_size_um=None, state=None) -> bool:
+        """Pick (or open) the recording at ``path`` (at the ``channel`` / ``z`` of ``state`` for a
+        4-D/5-D stack); False when it cannot be found or read."""
+        state = state or {}
         if not path:
             return self.image_layer() is not None
         for lyr in self.viewer.layers:
             lp = L.eht_meta(lyr.metadata).get("path")
             if lp and Path(lp).resolve() == Path(path).resolve():
                 self.image_picker.set_layer(lyr)
+                self.apply_planes(**{k: state[k] for k in ("channel", "z") if state.get(k) is not None})
                 return True
         if not Path(path).exists():
             return False
-        from ...core.video import try_read_video
-
-        video = try_read_video(path)
-        if video is None:
+        got = L.read_recording(path, channel=state.get("channel"), z=state.get("z"))
+        if got is None:
             return False
-        video = video.with_metadata(fps=fps, pixel_size_um=pixel_size_um)
-        data, kwargs, _ = L.video_layer_data(video)
+        video = got[0].with_metadata(fps=fps, pixel_size_um=pixel_size_um)
+        data, kwargs, _ = L.video_layer_data(video, planes=got[1])
         layer = self.viewer.add_image(data, **kwargs)
         self.image_picker.set_layer(layer)
         return True

@@ -290,7 +290,7 @@ class TrackWidget(WorkflowWidget):
         roi_layer = self.roi_picker.layer()
         roi = L.roi_from_shapes(roi_layer.data) if roi_layer is not None and len(roi_layer.data) else None
         grid = GridParams.from_dict(sub["grid_params"]) if sub.get("grid_params") else GridParams()
-        return Session(video=sub.get("path"), fps=fps, pixel_size_um=px, roi=roi, grid=grid, pillars=pp,
+        return Session(video=sub.get("path"), **L.chosen_planes(img.metadata), fps=fps, pixel_size_um=px, roi=roi, grid=grid, pillars=pp,
                        flow=self.flow_params(), beats=self.beat_form.value())
 
     def particle_grid(self):

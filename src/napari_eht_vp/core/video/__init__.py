@@ -56,7 +56,7 @@ from .container import (TIFF_EXTENSIONS, VIDEO_EXTENSIONS, ColorConversionWarnin
 from .folder import read_folder
 from .nikon import ND2_EXTENSIONS, is_nd2_magic, read_nd2
 from .opencv import VIDEO_IN_MEMORY_BYTES, read_opencv
-from .tiff import is_tiff_magic, read_tiff
+from .tiff import is_tiff_magic, read_tiff, tiff_planes
 from .writer import write_tiff
 from .zeiss import CZI_EXTENSIONS, is_czi_magic, read_czi
 
@@ -68,6 +68,7 @@ __all__ = [
     "ShortReadWarning",
     "read_video",
     "try_read_video",
+    "stack_planes",
     "missing_extra",
     "write_tiff",
     "natural_sort_key",
@@ -149,10 +150,21 @@ def read_video(path, *, channel: int | None = None, z: int | None = None,
     return video
 
 
-def try_read_video(path) -> Video | None:
+def stack_planes(path) -> dict[str, int]:
+    """The channel / z-plane counts of a multi-channel / multi-plane TIFF stack (4-D, 5-D) that
+    :func:`read_video` needs ``channel=`` / ``z=`` for, e.g. ``{"channel": 2, "z": 3}``; empty for
+    other recordings (ND2/CZI files name theirs in :func:`read_video`'s error)."""
+    p = Path(path)
+    if not p.is_file() or not (p.name.lower().endswith(TIFF_EXTENSIONS) or is_tiff_magic(p)):
+        return {}
+    return tiff_planes(p)
+
+
+def try_read_video(path, *, channel: int | None = None, z: int | None = None) -> Video | None:
     """Like :func:`read_video` but returns None for files it cannot handle (napari readers),
     including ND2/CZI files whose optional reader library is missing (see
-    :func:`missing_extra` to tell the user which extra to install)."""
+    :func:`missing_extra` to tell the user which extra to install). ``channel`` / ``z``: the
+    plane of a 4-D/5-D stack (see :func:`stack_planes`)."""
     try:
         p = Path(path)
         if p.is_file() and not (p.name.lower().endswith(RECORDING_EXTENSIONS) or is_tiff_magic(p)
@@ -160,7 +172,7 @@ def try_read_video(path) -> Video | None:
             return None
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ColorConversionWarning)
-            return read_video(p)
+            return read_video(p, channel=channel, z=z)
     except (VideoReadError, MetadataError, OSError, ValueError, RuntimeError):
         return None
 

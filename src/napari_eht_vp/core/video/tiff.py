@@ -171,6 +171,26 @@ class _LogCollector(logging.Handler):
             self.messages.append(msg)
 
 
+def tiff_planes(path) -> dict[str, int]:
+    """The planes of a TIFF stack that must be chosen to read it as (T, Y, X): ``{"channel": n_C,
+    "z": n_Z}`` for the C / Z axes of more than one plane beside a time axis (e.g. axes TCZYX), empty
+    for a plain stack, a file whose only axis of several planes may be time (CYX), or one that
+    tifffile cannot open. Cheap: reads the series' axes only."""
+    import tifffile
+
+    try:
+        with tifffile.TiffFile(str(path)) as tif:
+            series = tif.series[0]
+            axes, shape = series.axes, tuple(series.shape)
+            n_page = len(series.keyframe.shape)
+    except Exception:  # noqa: BLE001 - not a TIFF it can read: nothing to choose
+        return {}
+    outer = [(a, s) for a, s in zip(axes[: len(axes) - n_page], shape[: len(axes) - n_page]) if s > 1]
+    if not any(a not in "CZ" for a, _ in outer):  # no other axis to be time: C or Z is read as time
+        return {}
+    return {name: s for letter, name in (("C", "channel"), ("Z", "z")) for a, s in outer if a == letter}
+
+
 def read_tiff(path: Path, channel: int | None, z: int | None, time_axis: str | None = None) -> Video:
     import tifffile
 
