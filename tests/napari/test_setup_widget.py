@@ -222,3 +222,18 @@ def test_a_multi_channel_z_stack_gets_a_channel_and_z_plane_choice(make_napari_v
         layer = getattr(viewer2, f"add_{kind}")(data, **kwargs)
     w2.image_picker.set_layer(layer)
     assert w2.planes_box.isHidden() and w2.session().channel is None
+
+
+def test_every_flow_solver_setting_has_a_tooltip(make_napari_viewer, qtbot):
+    """2. Track's flow form: every field of the folded TV-L1 / DIS / Farnebäck sections says what it
+    does (the DIS refinement weights share one typeless docstring entry, 'a, b, c')."""
+    from napari_eht_vp._napari.widgets.track import TrackWidget
+
+    w = TrackWidget(make_napari_viewer())
+    qtbot.addWidget(w)
+    forms = [("flow", w.flow_form), *((name, sub) for name, sub in w.flow_form.subforms.items())]
+    assert {"tvl1", "dis", "farneback"} <= {n for n, _ in forms}
+    missing = [f"{n}.{k}" for n, form in forms for k, fld in form.fields.items() if not fld.widget.tooltip]
+    assert not missing
+    tip = w.flow_form.subforms["dis"].fields["variational_refinement_delta"].widget.tooltip
+    assert "colour-constancy" in tip

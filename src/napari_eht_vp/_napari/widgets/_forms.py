@@ -59,8 +59,10 @@ def name_label_unit(name: str) -> tuple[str, str]:
 
 def doc_entries(cls) -> dict[str, str]:
     """``{field: text}`` from a numpy-style class docstring ("name : text", "a, b : text",
-    "a / b : text", continued on indented lines)."""
+    "a / b : text", continued on indented lines; numpydoc's typeless "a, b" line too, when every
+    name on it is a field of ``cls``)."""
     doc = cls.__doc__ or ""
+    fields = {f.name for f in dataclasses.fields(cls)} if dataclasses.is_dataclass(cls) else set()
     out: dict[str, str] = {}
     current: list[str] = []
     names: list[str] = []
@@ -75,12 +77,18 @@ def doc_entries(cls) -> dict[str, str]:
                 out.setdefault(n, text)
 
     head = re.compile(r"^\s{0,8}([A-Za-z_][\w ,/]*?)\s+:\s+(.*)$")
+    bare = re.compile(r"^\s{0,7}([A-Za-z_]\w*(?:\s*[,/]\s*[A-Za-z_]\w*)*)\s*$")  # "a, b" (no type)
     for line in doc.splitlines():
         m = head.match(line)
+        b = None if m else bare.match(line)
         if m and all(re.fullmatch(r"[A-Za-z_]\w*", n.strip()) for n in re.split(r"[,/]", m[1])):
             flush()
             names = [n.strip() for n in re.split(r"[,/]", m[1])]
             current = [m[2]]
+        elif b and fields and {n.strip() for n in re.split(r"[,/]", b[1])} <= fields:
+            flush()
+            names = [n.strip() for n in re.split(r"[,/]", b[1])]
+            current = []
         elif names and line.strip() and line.startswith(" " * 8):
             current.append(line.strip())
         else:
