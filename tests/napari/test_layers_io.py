@@ -300,3 +300,27 @@ def test_reader_opens_avi_and_frame_folder(tmp_path, textured_movie):
     empty = tmp_path / "empty"
     empty.mkdir()
     assert get_reader(str(empty)) is None
+
+
+def test_beat_table_says_why_a_rate_is_empty(qtbot):
+    """A lone beat has no beat-to-beat interval: its rate cell says so (it was blank, with no
+    reason anywhere in the table); the first of several beats carries its note as tooltip."""
+    from napari_eht_vp._napari.widgets.plots import PlotDock
+    from napari_eht_vp.core.beats import detect_beats
+    from napari_eht_vp.core.twitch import HillTwitch
+
+    fps = 50.0
+    t = np.arange(100) / fps
+    w = PlotDock()
+    qtbot.addWidget(w)
+    headers = lambda: [w.table.horizontalHeaderItem(j).text() for j in range(w.table.columnCount())]  # noqa: E731
+    for rate, n in ((0.4, 1), (1.0, 2)):
+        f = HillTwitch(rate_hz=rate, onset_s=0.3, decay_s=0.1, peak_kPa=10.0).tension_kPa(t)
+        res = detect_beats(f, fps, name="force_uN", unit="uN", warn=False)
+        assert res.n_beats == n
+        w.fill_table({k: [b[k] for b in res.beats] for k in res.beats[0]})
+        cell = w.table.item(0, headers().index("rate\n(beats/min)"))
+        if n == 1:
+            assert cell.text() == "–" and "only one beat" in cell.toolTip()
+        else:
+            assert float(cell.text()) == pytest.approx(60.0, rel=0.01) and "first beat" in cell.toolTip()

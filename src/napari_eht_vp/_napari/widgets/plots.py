@@ -167,7 +167,9 @@ class PlotDock(QWidget):
     def fill_table(self, metrics):
         """Show a per-beat metrics table (DataFrame or dict of columns): the metrics a biologist
         reads first (rate, amplitude, time to peak, relaxation times), labels with units;
-        incomplete or irregular beats in grey with the reason as tooltip."""
+        incomplete or irregular beats in grey with the reason as tooltip; a beat's note (e.g. "only
+        one beat: no beat-to-beat interval, rate unknown") is the tooltip of its row, and an empty
+        rate or interval shows "–" with the reason."""
         if metrics is None:
             self.table.setRowCount(0)
             self.table.setColumnCount(0)
@@ -191,19 +193,29 @@ class PlotDock(QWidget):
             complete = bool(cols.get("complete", [True] * n)[i]) if "complete" in cols else True
             irregular = bool(cols.get("irregular", [False] * n)[i]) if "irregular" in cols else False
             note = str(cols["note"][i]) if "note" in cols and cols["note"][i] not in (None, "") else ""
+            why = note
+            if not complete or irregular:
+                why = note or ("incomplete beat (cut by the recording's start or end)" if not complete
+                               else "irregular beat")
             for j, name in enumerate(names):
                 v = cols[name][i] if i < len(cols[name]) else ""
-                item = QTableWidgetItem(_fmt(v))
+                text = _fmt(v)
+                item = QTableWidgetItem(text)
+                if not text and name in _RATE_COLUMNS:
+                    item.setText("–")  # say why there is no rate (a lone beat has no interval)
+                    item.setToolTip(note or "no interval to another beat: rate unknown")
+                elif why:
+                    item.setToolTip(why)
                 if not complete or irregular:
                     item.setForeground(QColor("#8a8a8a"))
-                    item.setToolTip(note or ("incomplete beat (cut by the recording's start or end)" if not complete
-                                             else "irregular beat"))
                 self.table.setItem(i, j, item)
 
 
 #: per-beat columns shown first, in this order
 BEAT_FIRST = ("beat", "rate_bpm", "amplitude", "time_to_peak_s", "rt50_s", "rt90_s", "duration_50_s",
               "contraction_time_s", "peak_s")
+#: per-beat columns that are empty without a beat-to-beat interval (their cell then says why)
+_RATE_COLUMNS = ("rate_bpm", "rate_hz", "interval_s")
 #: per-beat columns not shown as columns (they colour the rows or are in tooltips)
 BEAT_HIDDEN = ("signal", "complete", "irregular", "note")
 _BEAT_LABELS = {
