@@ -50,7 +50,14 @@ class NetworkModel:
     columns of the candidates' Jacobians at the same fit (how often: docs/performance.md). An
     effect at its null is the model without it (same key). The cached predictions are
     read-only and shared: they are the same numbers a new run gives.
+
+    :meth:`predict_linearised` gives a Jacobian's stepped points without a run each: the runs
+    for parameter sets near a simulated one, from forward sensitivities through the implicit
+    integrator (:func:`~napari_eht_vp.core.model.integrate.linearised_runs`).
     """
+
+    #: converged step states kept for :meth:`predict_linearised` (the latest runs)
+    n_states = 4
 
     #: memory for memoised predictions (bytes)
     cache_bytes = 64 * 2**20
@@ -75,7 +82,9 @@ class NetworkModel:
         self._memo: collections.OrderedDict = collections.OrderedDict()
         self._memo_bytes = 0
         self._memo_lock = threading.Lock()
+        self._states: collections.OrderedDict = collections.OrderedDict()
         self.n_simulations = 0  # runs of the network model (cache misses)
+        self.n_linearised = 0  # first-order predictions (predict_linearised)
 
     def _key(self, values: dict):
         """The simulation's identity: the scalar values, effects at their null left out (None:
@@ -139,14 +148,52 @@ class NetworkModel:
 
         self.n_simulations += 1
         params = self.model_params(values)
+        states: dict = {}
         try:
-            sim = simulate(self.network, params, self.time_s, element_forces=False)
+            sim = simulate(self.network, params, self.time_s, element_forces=False, _states=states)
         except (FloatingPointError, np.linalg.LinAlgError, ValueError) as exc:  # diverging trial point
             if isinstance(exc, InputError):
                 raise
             n = self.network_n_nodes()
             bad = np.full((self.time_s.size, n, 2), np.nan)
             return Prediction(bad, np.full((self.time_s.size, 2), np.nan))
+        key = self._key(values)
+        if states and key is not None:
+            with self._memo_lock:
+                self._states[key] = states
+                self._states.move_to_end(key)
+                while len(self._states) > self.n_states:
+                    self._states.popitem(last=False)
+        return self._prediction(sim)
+
+    def predict_linearised(self, values: dict, variants: list, exact: bool = True) -> list:
+        """Predictions for the value sets ``variants`` near ``values`` from forward sensitivities
+        (a list with None where a variant cannot be derived so: the caller simulates those).
+
+        ``values`` is simulated first unless one of the latest runs was at exactly these values.
+        ``exact``: each variant is its own run to the integrator's Newton tolerance (Newton
+        iterations started from the linear response, sharing one factorisation per step); False:
+        the first-order prediction alone (differs from a run at second order in the step).
+        """
+        from ..model.integrate import linearised_runs  # noqa: PLC0415
+
+        key = self._key(values)
+        if key is None:
+            return [None] * len(variants)
+        with self._memo_lock:
+            states = self._states.get(key)
+        if states is None:
+            self._simulate(values)
+            with self._memo_lock:
+                states = self._states.get(key)
+        if states is None:  # not a compiled implicit run (or it diverged): no tangents
+            return [None] * len(variants)
+        sims = linearised_runs(self.network, states, [self.model_params(v) for v in variants], exact=exact)
+        out = [None if s is None else self._prediction(s) for s in sims]
+        self.n_linearised += sum(p is not None for p in out)
+        return out
+
+    def _prediction(self, sim) -> Prediction:
         pos = np.asarray(sim.positions_um, float)
         disp = pos - pos[self.reference_frame]
         defl = np.column_stack([sim.deflection_left_um, sim.deflection_right_um]).astype(float)

@@ -16,6 +16,7 @@ priors and regularisation terms, dimensionless).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import time
@@ -27,7 +28,8 @@ from scipy.optimize import least_squares
 from .problem import BASE_DOC as _BASE_DOC
 from .problem import FitProblem, FreeParam, Prediction
 
-__all__ = ["FitResult", "Objective", "least_squares_fit", "evaluate", "covariance", "identifiability_notes"]
+__all__ = ["FitResult", "Objective", "least_squares_fit", "evaluate", "covariance", "identifiability_notes",
+           "one_blas_thread"]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -135,7 +137,17 @@ def _f(x):
 
 
 class Objective:
-    """Residual and finite-difference Jacobian in the transformed space."""
+    """Residual and forward-difference Jacobian in the transformed space.
+
+    The predictions at the stepped points come from one pass of the forward model's
+    sensitivities along the run at ``x`` (:meth:`~.problem.FitProblem.predict_near`: the
+    same runs to the integrator's tolerance, ~3× cheaper than a run per column on the real
+    5 × 20 network) where it has them, else from model runs (``use_tangents = False``: runs
+    for every column).
+    """
+
+    #: the Jacobian's stepped points from the forward model's sensitivities (predict_near)
+    use_tangents = True
 
     def __init__(self, problem: FitProblem, free: Sequence[FreeParam], base_values: dict,
                  exclude_penalties: Sequence[str] = ()):
@@ -164,8 +176,8 @@ class Objective:
         return np.concatenate([r, pen]) if pen.size else r
 
     def jac(self, x, f0=None):
-        """Forward differences; the columns' simulations run concurrently
-        (:meth:`~.problem.FitProblem.predict_many`)."""
+        """Forward differences; the stepped points' predictions by
+        :meth:`~.problem.FitProblem.predict_near` (or runs on threads, :meth:`~.problem.FitProblem.predict_many`)."""
         x = np.asarray(x, float)
         if f0 is None:
             f0 = self.fun(x)
@@ -179,7 +191,8 @@ class Objective:
             xp[j] += h
             hs.append(h)
             vals.append(self.values(xp))
-        for j, (h, v, pred) in enumerate(zip(hs, vals, self.problem.predict_many(vals))):
+        preds = self.problem.predict_near(self.values(x), vals) if self.use_tangents else self.problem.predict_many(vals)
+        for j, (h, v, pred) in enumerate(zip(hs, vals, preds)):
             J[:, j] = (self.residual(v, pred) - f0) / h
         return J
 
@@ -190,13 +203,33 @@ def _interior(x, lb, ub):
     return np.clip(x, lb + eps, ub - eps)
 
 
+def one_blas_thread():
+    """Context: the BLAS/LAPACK libraries on one thread (threadpoolctl; a no-op without it).
+
+    The fit's linear algebra is on tall, thin matrices (~15 000 × 35: the trust region's SVD,
+    the covariance): one thread does each in ~25 ms, while the default thread pool on a loaded
+    2-core machine takes 0.4–0.7 s for the same SVD (threads waiting for busy cores; measured
+    with 3 other jobs running). The model's kernels are compiled code, not BLAS.
+    """
+    try:
+        from threadpoolctl import threadpool_limits  # noqa: PLC0415
+    except ImportError:  # pragma: no cover - a declared dependency
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
+
+
 def least_squares_fit(problem: FitProblem, free: Sequence[FreeParam], start: dict,
                       max_nfev: int = 60, ftol: float = 1e-3, xtol: float = 1e-4) -> FitResult:
     """Fit ``free`` parameters of ``problem`` from ``start`` (a complete values dict).
 
-    ``max_nfev`` bounds the number of trust-region iterations (each costs 1 + p model runs).
-    Returns a :class:`FitResult` with uncertainties, correlations and held-out errors.
+    ``max_nfev`` bounds the number of trust-region iterations (each costs a model run and a
+    Jacobian). Returns a :class:`FitResult` with uncertainties, correlations and held-out errors.
     """
+    with one_blas_thread():
+        return _least_squares_fit(problem, free, start, max_nfev, ftol, xtol)
+
+
+def _least_squares_fit(problem, free, start, max_nfev, ftol, xtol) -> FitResult:
     t0 = time.perf_counter()
     calls0 = problem.n_calls
     obj = Objective(problem, free, start)
@@ -221,9 +254,10 @@ def evaluate(problem: FitProblem, values: dict, free: Sequence[FreeParam] = (), 
     """A :class:`FitResult` for given values (no optimisation), e.g. to score a start point."""
     obj = Objective(problem, free, values)
     x = np.asarray([p.to_theta(values[p.key]) for p in obj.free], float)
-    r = obj.fun(x)
-    J = obj.jac(x, r) if (with_jac and obj.free) else np.zeros((r.size, len(obj.free)))
-    return _finish(problem, obj, x, r, J, "evaluated", 0, 0.0)
+    with one_blas_thread():
+        r = obj.fun(x)
+        J = obj.jac(x, r) if (with_jac and obj.free) else np.zeros((r.size, len(obj.free)))
+        return _finish(problem, obj, x, r, J, "evaluated", 0, 0.0)
 
 
 def covariance(J: np.ndarray, chi2: float, n: int, inflation: float = 1.0, row_scale: np.ndarray | None = None,

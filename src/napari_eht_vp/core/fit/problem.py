@@ -631,6 +631,23 @@ class FitProblem:
         with ThreadPoolExecutor(max_workers=n) as ex:
             return list(ex.map(self.model, fulls))
 
+    def predict_near(self, values: dict, values_list: list) -> list:
+        """Predictions for several value sets near ``values`` (e.g. a Jacobian's stepped points):
+        the same numbers as :meth:`predict_many` (to the integrator's Newton tolerance), but
+        where the forward model has ``predict_linearised`` all of them come from one pass of
+        forward sensitivities along the run at ``values`` instead of a run each; the rest are
+        run by :meth:`predict_many`. One pass counts as one model call."""
+        preds = [None] * len(values_list)
+        fn = getattr(self.model, "predict_linearised", None)
+        if fn is not None and values_list:
+            self.n_calls += 1
+            preds = list(fn({**self.fixed, **values}, [{**self.fixed, **v} for v in values_list]))
+        missing = [j for j, p in enumerate(preds) if p is None]
+        if missing:
+            for j, pred in zip(missing, self.predict_many([values_list[j] for j in missing])):
+                preds[j] = pred
+        return preds
+
     @property
     def has_deflection(self) -> bool:
         return self.use_deflection and self.measured.deflection_um is not None

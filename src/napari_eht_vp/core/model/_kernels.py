@@ -185,11 +185,12 @@ def _gather(vec, dof0, out):
 
 @_jit
 def implicit_run(steps, act, active_idx, d0, ei, ej, L0, EA, beta, c, gamma, kpil, N, order,
-                 dof0, b, is_out, slot, U_out, V_out, state_U, state_Up, state_h, stats, xtol, max_iter):
+                 dof0, b, is_out, slot, U_out, V_out, state_U, state_Up, state_h, stats, xtol, max_iter, U_all):
     """Integrate all steps; returns the index of the first step that failed, or −1.
 
     ``state_U``/``state_Up`` (M, 2) and ``state_h`` (1,) hold the current/previous state and the
     previous step on return (the starting point for a fallback). ``stats``: [iterations, factorisations].
+    ``U_all``: (S, M, 2) receives the state at every step (for :func:`tangent_run`), or (0, M, 2).
     """
     M = gamma.size
     n = 2 * M
@@ -222,6 +223,9 @@ def implicit_run(steps, act, active_idx, d0, ei, ej, L0, EA, beta, c, gamma, kpi
         if c[e] != 0.0:
             any_c = True
     S = steps.size
+    keep = U_all.shape[0] == S
+    if keep:
+        U_all[0] = U
     for s in range(S - 1):
         h = steps[s + 1] - steps[s]
         for e in range(E):
@@ -329,6 +333,8 @@ def implicit_run(steps, act, active_idx, d0, ei, ej, L0, EA, beta, c, gamma, kpi
         have_prev = True
         h_pp = h_prev
         h_prev = h
+        if keep:
+            U_all[s + 1] = U
         if is_out[s + 1]:
             U_out[slot[s + 1]] = U
             V_out[slot[s + 1]] = V
@@ -336,6 +342,358 @@ def implicit_run(steps, act, active_idx, d0, ei, ej, L0, EA, beta, c, gamma, kpi
     state_Up[:] = Up
     state_h[0] = h_prev
     return -1
+
+
+@_jit
+def _solve_band_multi(L, b, X):
+    """Solve L·Lᵀ·X = X in place for all columns of X (n, P) (the columns innermost: vectorised)."""
+    n = L.shape[0]
+    P = X.shape[1]
+    for i in range(n):
+        for k in range(max(0, i - b), i):
+            l = L[i, i - k]
+            for p in range(P):
+                X[i, p] -= l * X[k, p]
+        d = 1.0 / L[i, 0]
+        for p in range(P):
+            X[i, p] *= d
+    for i in range(n - 1, -1, -1):
+        for k in range(i + 1, min(n - 1, i + b) + 1):
+            l = L[k, k - i]
+            for p in range(P):
+                X[i, p] -= l * X[k, p]
+        d = 1.0 / L[i, 0]
+        for p in range(P):
+            X[i, p] *= d
+
+
+@_jit
+def tangent_run(steps, U_all, act, active_idx, d0, ei, ej, L0, EA, beta, c, gamma, kpil, N, order,
+                dof0, b, is_out, slot, tens, darea, dact, gen, dEA, beta_p, dc, dgamma, dkpil, dU_out,
+                xtol, max_iter, col_ok):
+    """Forward sensitivities of an :func:`implicit_run` along its converged states ``U_all``.
+
+    Every step solves R(U_{n+1}; U_n, U_{n−1}, p) = 0 (R = Γ·V − F, V = (U_{n+1} − Z)/(h·c),
+    Z = a·U_n − b·U_{n−1}); its tangent is J·dU_{n+1} = −(∂R/∂Z·dZ + ∂R/∂p·Δp) with J = ∂R/∂U
+    at the converged state, factorised once per step (banded Cholesky of the symmetric part;
+    the dashpots' non-symmetric part, ∂(c·u·(u·Δv))/∂u, is resolved by fixed-point refinement)
+    and shared by all P columns (solved together, the columns innermost).
+
+    The P parameter changes are changes of the kernel's arrays (the columns last): active
+    tension ``tens`` (S, E) (µN per µm² of active area, the base timing) × ``darea`` (E, P), plus
+    ``dact`` (S, E, G) for the columns ``gen`` (P,) ≥ 0 whose timing changes (−1: none);
+    ``dEA`` (E, P), ``beta_p`` (P,) the strain-stiffening exponent (value, not change), ``dc``
+    (E, P), ``dgamma`` (M, P), ``dkpil`` (2, P). The elastic force change EA'·g(ε, β') −
+    EA·g(ε, β) is evaluated exactly at the converged strain. ``dU_out`` (T, M, 2, P) receives
+    the responses at the output steps (zero at the first: the network starts at rest).
+
+    ``xtol`` > 0 makes the responses exact instead of first-order: at every step the linear
+    response is the start of Newton iterations on each variant's own nonlinear step equations
+    (its own history, the same tolerance test as :func:`implicit_run`: max|ΔU| ≤ xtol·(1 +
+    max|U|)), with the shared factorisation as the Newton matrix; the variants then are the
+    runs a simulation of each would give, to its Newton tolerance. ``xtol`` ≤ 0: first order.
+    A variant whose iterations do not converge within ``max_iter`` at some step is marked False
+    in ``col_ok`` (P,) and dropped (the caller simulates it). Returns False when the tangent
+    matrix is not positive definite (all variants then fall back to simulations).
+    """
+    M = gamma.size
+    n = 2 * M
+    E = ei.size
+    P = dEA.shape[1]
+    S = steps.size
+    Bm = np.zeros((n, b + 1))
+    F = np.zeros((M, 2))
+    ftot = np.zeros(E)
+    L = np.zeros(E)
+    u = np.zeros((E, 2))
+    dfdL = np.zeros(E)
+    axial = np.zeros(E)
+    diag = np.zeros(n)
+    act_full = np.zeros(E)
+    g0 = np.zeros(E)
+    dvu = np.zeros(E)
+    dvp = np.zeros((E, 2))  # the element's relative velocity across its direction
+    res = np.zeros((n, P))
+    X = np.zeros((n, P))
+    Xo = np.zeros((n, P))
+    dZ = np.zeros((n, P))
+    dUn = np.zeros((n, P))
+    dUp = np.zeros((n, P))
+    df = np.zeros(P)
+    q = np.zeros(P)
+    Rv = np.zeros((n, P))
+    ndp = np.zeros(P)
+    nup = np.zeros(P)
+    # the variants' own arrays (Newton iterations of the exact mode)
+    actv = np.zeros((E, P))
+    Y = np.zeros((n, P))
+    Xl = np.zeros((n, P))
+    Cn = np.zeros((n, P))
+    EAv = np.empty((E, P))
+    cv = np.empty((E, P))
+    gamv = np.empty((n, P))
+    kpv = np.empty((2, P))
+    linear = beta == 0.0
+    for p in range(P):
+        if beta_p[p] != 0.0:
+            linear = False
+        kpv[0, p] = kpil[0] + dkpil[0, p]
+        kpv[1, p] = kpil[1] + dkpil[1, p]
+    for e in range(E):
+        for p in range(P):
+            EAv[e, p] = EA[e] + dEA[e, p]
+            cv[e, p] = c[e] + dc[e, p]
+    for m in range(M):
+        for k in range(2):
+            for p in range(P):
+                gamv[dof0[m] + k, p] = gamma[m] + dgamma[m, p]
+    Z = np.zeros((M, 2))
+    V = np.zeros((M, 2))
+    any_c = False
+    for e in range(E):
+        if c[e] != 0.0:
+            any_c = True
+    any_dc = any_c
+    for e in range(E):
+        for p in range(P):
+            if dc[e, p] != 0.0:
+                any_dc = True
+    any_el = np.zeros(E, np.bool_)
+    for e in range(E):
+        for p in range(P):
+            if dEA[e, p] != 0.0 or beta_p[p] != beta:
+                any_el[e] = True
+    have_prev = False
+    h_prev = 1.0
+    for s in range(S - 1):
+        h = steps[s + 1] - steps[s]
+        for e in range(E):
+            act_full[e] = 0.0
+        for k in range(active_idx.size):
+            act_full[active_idx[k]] = act[s + 1, k]
+        if order == 2 and have_prev:
+            w = h / h_prev
+            a = (1.0 + w) ** 2 / (1.0 + 2.0 * w)
+            bb = w * w / (1.0 + 2.0 * w)
+            cB = (1.0 + w) / (1.0 + 2.0 * w)
+        else:
+            a = 1.0
+            bb = 0.0
+            cB = 1.0
+        hc = h * cB
+        for m in range(M):
+            for k in range(2):
+                Z[m, k] = a * U_all[s, m, k] - (bb * U_all[s - 1, m, k] if bb != 0.0 else 0.0)
+                V[m, k] = (U_all[s + 1, m, k] - Z[m, k]) / hc
+        Unew = U_all[s + 1]
+        _forces(Unew, V, any_c, d0, ei, ej, L0, EA, beta, c, act_full, kpil, N, F, ftot, L, u, dfdL)
+        for e in range(E):
+            axial[e] = dfdL[e] + c[e] / hc
+            g0[e] = _g(L[e] / L0[e] - 1.0, beta)[0]
+            i = ei[e]
+            j = ej[e]
+            vy = V[j, 0] - V[i, 0]
+            vx = V[j, 1] - V[i, 1]
+            dvu[e] = u[e, 0] * vy + u[e, 1] * vx
+            dvp[e, 0] = vy - dvu[e] * u[e, 0]
+            dvp[e, 1] = vx - dvu[e] * u[e, 1]
+        for m in range(M):
+            kp = 0.0
+            if m == N:
+                kp = kpil[0]
+            elif m == N + 1:
+                kp = kpil[1]
+            diag[dof0[m]] = gamma[m] / hc + kp
+            diag[dof0[m] + 1] = gamma[m] / hc + kp
+        _assemble_band(Bm, b, dof0, ei, ej, ftot, L, u, axial, diag)
+        if not _chol_band(Bm, b):
+            return False
+        # right-hand sides −δR of all columns
+        for r in range(n):
+            for p in range(P):
+                dZ[r, p] = a * dUn[r, p] - bb * dUp[r, p]
+        for m in range(M):
+            g = gamma[m] / hc
+            for k in range(2):
+                r = dof0[m] + k
+                vmk = V[m, k]
+                for p in range(P):
+                    res[r, p] = g * dZ[r, p] - dgamma[m, p] * vmk
+        for side in range(2):
+            for k in range(2):
+                r = dof0[N + side] + k
+                um = Unew[N + side, k]
+                for p in range(P):
+                    res[r, p] -= dkpil[side, p] * um
+        for e in range(E):
+            i = ei[e]
+            j = ej[e]
+            te = tens[s + 1, e]
+            for p in range(P):
+                df[p] = te * darea[e, p]
+                if gen[p] >= 0:
+                    df[p] += dact[s + 1, e, gen[p]]
+            if any_el[e]:
+                eps = L[e] / L0[e] - 1.0
+                for p in range(P):
+                    if dEA[e, p] != 0.0 or beta_p[p] != beta:
+                        df[p] += (EA[e] + dEA[e, p]) * _g(eps, beta_p[p])[0] - EA[e] * g0[e]
+            if any_dc:
+                ri = dof0[i]
+                rj = dof0[j]
+                for p in range(P):
+                    df[p] += dc[e, p] * dvu[e]
+                    if c[e] != 0.0:
+                        df[p] -= c[e] / hc * (u[e, 0] * (dZ[rj, p] - dZ[ri, p]) + u[e, 1] * (dZ[rj + 1, p] - dZ[ri + 1, p]))
+            for k in range(2):
+                ri = dof0[i] + k
+                rj = dof0[j] + k
+                uk = u[e, k]
+                for p in range(P):
+                    res[ri, p] += df[p] * uk
+                    res[rj, p] -= df[p] * uk
+        for r in range(n):
+            for p in range(P):
+                X[r, p] = res[r, p]
+        _solve_band_multi(Bm, b, X)
+        if any_c:  # the non-symmetric dashpot term N·X, moved to the right-hand side
+            ok = False
+            for it in range(200):
+                for r in range(n):
+                    for p in range(P):
+                        Xo[r, p] = X[r, p]
+                        X[r, p] = res[r, p]
+                for e in range(E):
+                    if c[e] != 0.0:
+                        ri = dof0[ei[e]]
+                        rj = dof0[ej[e]]
+                        ce = c[e] / L[e]
+                        for p in range(P):
+                            q[p] = ce * (dvp[e, 0] * (Xo[rj, p] - Xo[ri, p]) + dvp[e, 1] * (Xo[rj + 1, p] - Xo[ri + 1, p]))
+                        for k in range(2):
+                            uk = u[e, k]
+                            for p in range(P):
+                                X[ri + k, p] += q[p] * uk
+                                X[rj + k, p] -= q[p] * uk
+                _solve_band_multi(Bm, b, X)
+                nd = 0.0
+                nx = 0.0
+                for r in range(n):
+                    for p in range(P):
+                        dd = abs(X[r, p] - Xo[r, p])
+                        if dd > nd:
+                            nd = dd
+                        if abs(X[r, p]) > nx:
+                            nx = abs(X[r, p])
+                if not np.isfinite(nd):
+                    return False
+                if nd <= 1e-12 * nx or nx == 0.0:
+                    ok = True
+                    break
+            if not ok:
+                return False
+        if xtol > 0.0:  # Newton on every variant's own step equations, from the linear response
+            # plus the previous step's nonlinear correction (smooth in time: saves iterations)
+            for r in range(n):
+                for p in range(P):
+                    Xl[r, p] = X[r, p]
+                    X[r, p] += Cn[r, p]
+            # the variants' active tension at this step, and their velocity numerators U − Z
+            for e in range(E):
+                te = tens[s + 1, e]
+                for p in range(P):
+                    actv[e, p] = act_full[e] + te * darea[e, p]
+                for p in range(P):
+                    if gen[p] >= 0:
+                        actv[e, p] += dact[s + 1, e, gen[p]]
+            for m in range(M):
+                for k in range(2):
+                    r = dof0[m] + k
+                    base = Unew[m, k] - Z[m, k]
+                    for p in range(P):
+                        Y[r, p] = base - dZ[r, p]
+            done = False
+            for it in range(max_iter):
+                for r in range(n):
+                    for p in range(P):
+                        # −R = F − Γ'·V' with V' = (Y + X)/(h·c); F accumulated below
+                        Rv[r, p] = -gamv[r, p] * (Y[r, p] + X[r, p]) / hc
+                for side in range(2):
+                    for k in range(2):
+                        r = dof0[N + side] + k
+                        um = Unew[N + side, k]
+                        for p in range(P):
+                            Rv[r, p] -= kpv[side, p] * (um + X[r, p])
+                for e in range(E):
+                    ri = dof0[ei[e]]
+                    rj = dof0[ej[e]]
+                    cy = d0[e, 0] + Unew[ej[e], 0] - Unew[ei[e], 0]
+                    cx = d0[e, 1] + Unew[ej[e], 1] - Unew[ei[e], 1]
+                    il0 = 1.0 / L0[e]
+                    for p in range(P):
+                        dy = cy + X[rj, p] - X[ri, p]
+                        dx = cx + X[rj + 1, p] - X[ri + 1, p]
+                        Le = np.sqrt(dy * dy + dx * dx)
+                        inv = 1.0 / Le
+                        eps = Le * il0 - 1.0
+                        if linear:
+                            f = EAv[e, p] * eps + actv[e, p]
+                        else:
+                            f = EAv[e, p] * _g(eps, beta_p[p])[0] + actv[e, p]
+                        if any_dc:
+                            vy = (Y[rj, p] + X[rj, p]) - (Y[ri, p] + X[ri, p])
+                            vx = (Y[rj + 1, p] + X[rj + 1, p]) - (Y[ri + 1, p] + X[ri + 1, p])
+                            f += cv[e, p] * (dy * vy + dx * vx) * inv / hc
+                        fy = f * dy * inv
+                        fx = f * dx * inv
+                        Rv[ri, p] += fy
+                        Rv[ri + 1, p] += fx
+                        Rv[rj, p] -= fy
+                        Rv[rj + 1, p] -= fx
+                _solve_band_multi(Bm, b, Rv)
+                for p in range(P):
+                    ndp[p] = 0.0
+                    nup[p] = 0.0
+                for m in range(M):
+                    for k in range(2):
+                        r = dof0[m] + k
+                        um = Unew[m, k]
+                        for p in range(P):
+                            X[r, p] += Rv[r, p]
+                            ndp[p] = max(ndp[p], abs(Rv[r, p]))
+                            nup[p] = max(nup[p], abs(um + X[r, p]))
+                done = True
+                for p in range(P):
+                    if col_ok[p] and not (ndp[p] <= xtol * (1.0 + nup[p])):
+                        done = False
+                if done:
+                    break
+            if not done:  # drop the variants that did not converge (their values stay finite: 0)
+                for p in range(P):
+                    if col_ok[p] and not (ndp[p] <= xtol * (1.0 + nup[p])):
+                        col_ok[p] = False
+                for p in range(P):
+                    if not col_ok[p]:
+                        for r in range(n):
+                            X[r, p] = 0.0
+                            Xl[r, p] = 0.0
+            for r in range(n):
+                for p in range(P):
+                    Cn[r, p] = X[r, p] - Xl[r, p]
+        for r in range(n):
+            for p in range(P):
+                dUp[r, p] = dUn[r, p]
+                dUn[r, p] = X[r, p]
+        have_prev = True
+        h_prev = h
+        if is_out[s + 1]:
+            t_out = slot[s + 1]
+            for m in range(M):
+                for k in range(2):
+                    r = dof0[m] + k
+                    for p in range(P):
+                        dU_out[t_out, m, k, p] = dUn[r, p]
+    return True
 
 
 @_jit

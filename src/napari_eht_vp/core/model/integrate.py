@@ -39,7 +39,7 @@ from scipy.optimize import minimize_scalar
 
 from ..errors import InputError, SimulationError, StabilityWarning
 from .effects import make_setup
-from ._kernels import HAVE_NUMBA, band_ordering, explicit_run, implicit_run
+from ._kernels import HAVE_NUMBA, band_ordering, explicit_run, implicit_run, tangent_run
 from ..twitch import HillTwitch, hill_shape
 from .forces import Mechanics
 from .network import Network
@@ -278,7 +278,8 @@ def _band(network: Network):
     return cache[key]
 
 
-def simulate(network: Network, params=None, t_s=None, *, backend: str = "auto", element_forces: bool = True) -> SimResult:
+def simulate(network: Network, params=None, t_s=None, *, backend: str = "auto", element_forces: bool = True,
+             _states: dict | None = None) -> SimResult:
     """Simulate the network on the output time base ``t_s`` (s).
 
     Parameters
@@ -290,6 +291,9 @@ def simulate(network: Network, params=None, t_s=None, *, backend: str = "auto", 
         numpy/scipy reference implementation; same equations and tolerances).
     element_forces : False leaves the (T, E) element force arrays of the result None (a fit
         needs only the motion and the pillar force: ~15 % of a run of the real 5 × 20 network).
+    _states : internal: a dict that receives the converged state of every step when the compiled
+        implicit kernel ran the whole interval (what :func:`linearised_runs` needs); left empty
+        otherwise.
 
     Returns
     -------
@@ -386,12 +390,18 @@ def simulate(network: Network, params=None, t_s=None, *, backend: str = "auto", 
         if use_numba:
             sU, sUp, sh = np.zeros((M, 2)), np.zeros((M, 2)), np.zeros(1)
             stats = np.zeros(2, np.int64)
+            U_all = np.zeros((steps.size if _states is not None else 0, M, 2))
             fail = implicit_run(*kargs, int(params.implicit_order), dof0, bw, is_out, slot, U_out, V_out,
-                                sU, sUp, sh, stats, _XTOL_UM, _MAX_ITER)
+                                sU, sUp, sh, stats, _XTOL_UM, _MAX_ITER, U_all)
             stepper.n_iter += int(stats[0])
             stepper.n_fact += int(stats[1])
             if fail < 0:
                 start = steps.size - 1
+                if _states is not None:
+                    _states.update(mech=mech, setup=setup, steps=steps, out_index=out_index, is_out=is_out, slot=slot,
+                                   act=act, kargs=kargs, dof0=dof0, bw=bw, U_all=U_all, U_out=U_out.copy(),
+                                   V_out=V_out.copy(), order=int(params.implicit_order), t=t,
+                                   params=params)
             else:  # hand the rest to the scipy stepper (step halving)
                 start = int(fail)
                 U = sU
@@ -420,6 +430,113 @@ def simulate(network: Network, params=None, t_s=None, *, backend: str = "auto", 
                     factorisations=stepper.n_fact, halvings=stepper.n_halvings)
 
     return _assemble(network, params, mech, t, U_out, V_out, act[out_index], info, element_forces)
+
+
+def _same(a, b) -> bool:
+    try:
+        return a is b or bool(a == b)
+    except Exception:  # e.g. a twitch holding arrays
+        return False
+
+
+def linearised_runs(network: Network, states: dict, variants: list, exact: bool = True) -> list:
+    """First-order (tangent-linear) predictions of :func:`simulate` for parameter sets near the
+    one whose converged states ``states`` holds (filled by ``simulate(..., _states={})``).
+
+    For every variant the kernel's arrays (active tension at every step, EA, stiffening, dashpots,
+    drag, pillar springs) are rebuilt from the effects — cheap, no integration — and their change
+    from the base is propagated through the implicit steps by :func:`._kernels.tangent_run`,
+    which reuses one factorisation per step for all variants: U(p') ≈ U(p) + dU/dp·(p' − p).
+    The output mapping (pillar top gain, drift, the stiffness that turns deflection into force)
+    is evaluated at the variant's own parameters. A variant that is not a compiled implicit run
+    on the same steps and rest geometry, or (``exact``) whose Newton iterations from the linear
+    response do not converge, is None; all are None when the tangent system fails.
+
+    ``exact`` (default): the linear response only starts Newton iterations on every variant's
+    own step equations (the shared factorisation as the Newton matrix, the tolerance of
+    :func:`simulate`), so each result is the run a simulation of the variant gives, to that
+    tolerance — a finite-difference Jacobian column from it equals the usual one, at a fraction
+    of the cost. False: the first-order prediction alone (cheaper; differs from a run by the
+    second-order term, ~0.5 % of a column for a 1 % step in E).
+
+    Returns a list of :class:`SimResult` (no element forces) or None per variant.
+    """
+    mech0 = states["mech"]
+    steps = states["steps"]
+    p0 = states["params"]
+    setup0 = states["setup"]
+    E, M = mech0.i.size, mech0.M
+    area0 = np.zeros(E)
+    area0[mech0.active_idx] = mech0.active_area
+    keep, arrays = [], []
+    for params in variants:
+        params = _as_params(params)
+        if (params.integrator != "implicit" or params.rtol is not None or params.dt_s is not None
+                or params.max_dt_s != p0.max_dt_s or params.implicit_order != states["order"]):
+            keep.append(None)
+            continue
+        setup = make_setup(network, params)
+        mech = Mechanics(network, params, setup)
+        if mech.i.size != E or not np.array_equal(mech.d0, mech0.d0):
+            keep.append(None)
+            continue
+        keep.append(len(arrays))
+        area = np.zeros(E)
+        area[mech.active_idx] = mech.active_area
+        same_timing = _same(params.twitch, p0.twitch) and np.array_equal(setup.delay_s, setup0.delay_s)
+        arrays.append((params, mech, area, same_timing))
+    out = [None] * len(variants)
+    if not arrays:
+        return out
+    P = len(arrays)
+    n_gen = sum(1 for a in arrays if not a[3])
+    tens = np.zeros((steps.size, E))
+    if any(a[3] and np.any(a[2] != area0) for a in arrays):  # per-area tension of every element, base timing
+        tens = _tension_kPa(p0.twitch, steps, setup0.delay_s) * 1e-3
+    act0 = np.zeros((steps.size, E))
+    act0[:, mech0.active_idx] = states["act"]
+    dact = np.zeros((steps.size, E, max(n_gen, 1)))
+    gen = np.full(P, -1, np.int64)
+    darea = np.zeros((E, P))
+    dEA = np.empty((E, P))
+    beta_p = np.empty(P)
+    dc = np.empty((E, P))
+    dgamma = np.empty((M, P))
+    dkpil = np.empty((2, P))
+    g = 0
+    for q, (params, mech, area, same_timing) in enumerate(arrays):
+        if same_timing:
+            darea[:, q] = area - area0
+        else:
+            act = np.zeros((steps.size, E))
+            if mech.active_idx.size:
+                act[:, mech.active_idx] = (_tension_kPa(params.twitch, steps, mech.delay_s) * 1e-3
+                                           * mech.active_area[None, :])
+            dact[:, :, g] = act - act0
+            gen[q] = g
+            g += 1
+        dEA[:, q] = mech.EA - mech0.EA
+        beta_p[q] = mech.beta
+        dc[:, q] = mech.c - mech0.c
+        dgamma[:, q] = mech.gamma - mech0.gamma
+        dkpil[:, q] = mech.k_pillar - mech0.k_pillar
+    T = states["U_out"].shape[0]
+    dU = np.zeros((T, M, 2, P))
+    col_ok = np.ones(P, bool)
+    ok = tangent_run(steps, states["U_all"], *states["kargs"][1:], states["order"], states["dof0"], states["bw"],
+                     states["is_out"], states["slot"], tens, darea, dact, gen, dEA, beta_p, dc, dgamma, dkpil, dU,
+                     _XTOL_UM if exact else 0.0, _MAX_ITER, col_ok)
+    if not ok:
+        return out
+    t = states["t"]
+    info = {"integrator": "implicit", "backend": "numba", "linearised": not exact, "from_tangent": True}
+    for v, q in enumerate(keep):
+        if q is None or not col_ok[q]:
+            continue
+        params, mech, area, _ = arrays[q]
+        U_out = states["U_out"] + dU[..., q]
+        out[v] = _assemble(network, params, mech, t, U_out, states["V_out"], None, dict(info), False)
+    return out
 
 
 def _simulate_to_tolerance(network, params, t, backend, max_halvings: int = 10, element_forces: bool = True) -> SimResult:
