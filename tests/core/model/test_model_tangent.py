@@ -101,3 +101,27 @@ def test_several_variants_at_once_and_dashpots(strip):
     for v, r in zip(variants[:3], out[:3]):
         run = simulate(strip, v, T_S, element_forces=False)
         assert np.abs(r.positions_um - run.positions_um).max() < 1e-8
+
+
+def test_fit_model_gives_jacobian_points_equal_to_its_runs(strip):
+    """NetworkModel.predict_linearised (what the fit's Jacobian uses): the stepped points'
+    predictions equal the model's own runs at them, from one pass along the run at the centre."""
+    from napari_eht_vp.core.fit.forward import NetworkModel
+
+    model = NetworkModel(strip, T_S)
+    v = {"peak_kPa": 2.0, "onset_s": 0.1, "rate_hz": 1.5, "E_kPa": 12.0, "gamma_uN_s_per_um": 1e-3,
+         "contractility_field.m3x3_1_1": 1.3, "transverse_expansion.centre_ratio": 0.0,
+         "transverse_expansion.edge_ratio": 0.0}
+    steps = {"E_kPa": 12.12, "peak_kPa": 2.02, "onset_s": 0.101, "contractility_field.m3x3_1_1": 1.4,
+             "transverse_expansion.centre_ratio": 0.05}  # the last: from the effect's null
+    variants = [{**v, k: x} for k, x in steps.items()]
+    n0 = model.n_simulations
+    near = model.predict_linearised(v, variants)
+    assert model.n_simulations == n0 + 1  # the centre only
+    centre = model(v)
+    for var, p in zip(variants, near):
+        assert np.abs(p.disp_um - centre.disp_um).max() > 1e-6  # each step moves the prediction
+        run = model._simulate(var)
+        assert np.abs(p.disp_um - run.disp_um).max() < 1e-8
+        assert np.abs(p.deflection_um - run.deflection_um).max() < 1e-8
+        assert np.abs(p.force_uN - run.force_uN).max() < 1e-8
