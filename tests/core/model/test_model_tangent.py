@@ -86,8 +86,13 @@ def test_sensitivities_match_runs_for_base_parameters(strip, label, kw0, kw1):
     _check(strip, p0, p0.replace(**kw1), label)
 
 
-def test_several_variants_at_once_and_dashpots(strip):
-    """All variants share one pass; with Kelvin–Voigt dashpots (a non-symmetric tangent) too."""
+def test_several_variants_at_once_and_dashpots(strip, monkeypatch):
+    """All variants share one pass (here split over two threads); with Kelvin–Voigt dashpots (a
+    non-symmetric tangent) too."""
+    from napari_eht_vp.core.model import integrate
+
+    monkeypatch.setattr(integrate, "_tangent_threads", lambda: 2)
+    monkeypatch.setattr(integrate, "_MIN_VARIANTS_PER_THREAD", 1)
     p0 = ModelParams(twitch=TWITCH, max_dt_s=0.01, effects={"element_viscosity": {"eta_kPa_s": 0.3},
                                                               "strain_stiffening": {"beta": 3.0}})
     variants = [p0.replace(E_kPa=p0.E_kPa * 1.01),

@@ -141,9 +141,8 @@ class Objective:
 
     The predictions at the stepped points come from one pass of the forward model's
     sensitivities along the run at ``x`` (:meth:`~.problem.FitProblem.predict_near`: the
-    same runs to the integrator's tolerance, ~3× cheaper than a run per column on the real
-    5 × 20 network) where it has them, else from model runs (``use_tangents = False``: runs
-    for every column).
+    same runs to the integrator's tolerance, a fraction of the cost of a run per column) where
+    it has them, else from model runs (``use_tangents = False``: runs for every column).
     """
 
     #: the Jacobian's stepped points from the forward model's sensitivities (predict_near)
@@ -206,10 +205,10 @@ def _interior(x, lb, ub):
 def one_blas_thread():
     """Context: the BLAS/LAPACK libraries on one thread (threadpoolctl; a no-op without it).
 
-    The fit's linear algebra is on tall, thin matrices (~15 000 × 35: the trust region's SVD,
-    the covariance): one thread does each in ~25 ms, while the default thread pool on a loaded
-    2-core machine takes 0.4–0.7 s for the same SVD (threads waiting for busy cores; measured
-    with 3 other jobs running). The model's kernels are compiled code, not BLAS.
+    The fit's linear algebra is on tall, thin matrices (residuals × parameters: the trust
+    region's SVD, the covariance), small work per call for which a BLAS thread pool mostly waits
+    for its threads — many times slower than one thread when the cores are busy
+    (docs/performance.md). The model's kernels are compiled code, not BLAS.
     """
     try:
         from threadpoolctl import threadpool_limits  # noqa: PLC0415

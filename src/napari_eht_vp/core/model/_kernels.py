@@ -370,7 +370,7 @@ def _solve_band_multi(L, b, X):
 @_jit
 def tangent_run(steps, U_all, act, active_idx, d0, ei, ej, L0, EA, beta, c, gamma, kpil, N, order,
                 dof0, b, is_out, slot, tens, darea, dact, gen, dEA, beta_p, dc, dgamma, dkpil, dU_out,
-                xtol, max_iter, col_ok):
+                xtol, max_iter, col_ok, stats):
     """Forward sensitivities of an :func:`implicit_run` along its converged states ``U_all``.
 
     Every step solves R(U_{n+1}; U_n, U_{n−1}, p) = 0 (R = Γ·V − F, V = (U_{n+1} − Z)/(h·c),
@@ -392,7 +392,8 @@ def tangent_run(steps, U_all, act, active_idx, d0, ei, ej, L0, EA, beta, c, gamm
     (its own history, the same tolerance test as :func:`implicit_run`: max|ΔU| ≤ xtol·(1 +
     max|U|)), with the shared factorisation as the Newton matrix; the variants then are the
     runs a simulation of each would give, to its Newton tolerance. ``xtol`` ≤ 0: first order.
-    A variant whose iterations do not converge within ``max_iter`` at some step is marked False
+    ``stats`` (1,) counts the Newton iterations. A variant whose iterations do not converge
+    within ``max_iter`` at some step is marked False
     in ``col_ok`` (P,) and dropped (the caller simulates it). Returns False when the tangent
     matrix is not positive definite (all variants then fall back to simulations).
     """
@@ -651,6 +652,7 @@ def tangent_run(steps, U_all, act, active_idx, d0, ei, ej, L0, EA, beta, c, gamm
                         Rv[rj, p] -= fy
                         Rv[rj + 1, p] -= fx
                 _solve_band_multi(Bm, b, Rv)
+                stats[0] += 1
                 for p in range(P):
                     ndp[p] = 0.0
                     nup[p] = 0.0

@@ -29,6 +29,7 @@ absolute times, so ``t_s`` should start before the first activation for a rest r
 from __future__ import annotations
 
 import functools
+import os
 import warnings
 
 import numpy as np
@@ -48,6 +49,7 @@ from .results import SimResult
 
 
 _XTOL_UM = 1e-10
+_MIN_VARIANTS_PER_THREAD = 8  # linearised_runs: variants per thread at least
 _MAX_ITER = 25
 _MAX_HALVINGS = 12
 
@@ -432,6 +434,14 @@ def simulate(network: Network, params=None, t_s=None, *, backend: str = "auto", 
     return _assemble(network, params, mech, t, U_out, V_out, act[out_index], info, element_forces)
 
 
+def _tangent_threads() -> int:
+    """Threads for :func:`linearised_runs` (the variants split between them): the usable cores."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
 def _same(a, b) -> bool:
     try:
         return a is b or bool(a == b)
@@ -457,7 +467,7 @@ def linearised_runs(network: Network, states: dict, variants: list, exact: bool 
     :func:`simulate`), so each result is the run a simulation of the variant gives, to that
     tolerance — a finite-difference Jacobian column from it equals the usual one, at a fraction
     of the cost. False: the first-order prediction alone (cheaper; differs from a run by the
-    second-order term, ~0.5 % of a column for a 1 % step in E).
+    second-order term of the step).
 
     Returns a list of :class:`SimResult` (no element forces) or None per variant.
     """
@@ -523,13 +533,42 @@ def linearised_runs(network: Network, states: dict, variants: list, exact: bool 
     T = states["U_out"].shape[0]
     dU = np.zeros((T, M, 2, P))
     col_ok = np.ones(P, bool)
-    ok = tangent_run(steps, states["U_all"], *states["kargs"][1:], states["order"], states["dof0"], states["bw"],
-                     states["is_out"], states["slot"], tens, darea, dact, gen, dEA, beta_p, dc, dgamma, dkpil, dU,
-                     _XTOL_UM if exact else 0.0, _MAX_ITER, col_ok)
-    if not ok:
+    n_iter: list = []
+
+    def run(cols):  # the variants ``cols`` (a slice): one kernel call (it releases the GIL)
+        g = gen[cols]
+        used = sorted({int(k) for k in g if k >= 0})
+        remap = np.full(max(n_gen, 1), -1, np.int64)
+        remap[used] = np.arange(len(used))
+        part = np.zeros((T, M, 2, g.size))
+        ok_part = np.ones(g.size, bool)
+        stats = np.zeros(1, np.int64)
+        c = np.ascontiguousarray
+        ok = tangent_run(steps, states["U_all"], *states["kargs"][1:], states["order"], states["dof0"], states["bw"],
+                         states["is_out"], states["slot"], tens, c(darea[:, cols]),
+                         c(dact[:, :, used]) if used else dact[:, :, :1], np.where(g >= 0, remap[np.maximum(g, 0)], -1),
+                         c(dEA[:, cols]), c(beta_p[cols]), c(dc[:, cols]), c(dgamma[:, cols]), c(dkpil[:, cols]), part,
+                         _XTOL_UM if exact else 0.0, _MAX_ITER, ok_part, stats)
+        dU[..., cols] = part
+        col_ok[cols] = ok_part
+        n_iter.append(int(stats[0]))
+        return ok
+
+    # a few variants: one call (each call factorises once per step)
+    n_threads = min(_tangent_threads(), max(1, P // _MIN_VARIANTS_PER_THREAD))
+    if n_threads <= 1:
+        oks = [run(slice(0, P))]
+    else:
+        from concurrent.futures import ThreadPoolExecutor  # noqa: PLC0415
+
+        edges = np.linspace(0, P, n_threads + 1).round().astype(int)
+        with ThreadPoolExecutor(max_workers=n_threads) as ex:
+            oks = list(ex.map(run, [slice(a, b) for a, b in zip(edges[:-1], edges[1:])]))
+    if not all(oks):
         return out
     t = states["t"]
-    info = {"integrator": "implicit", "backend": "numba", "linearised": not exact, "from_tangent": True}
+    info = {"integrator": "implicit", "backend": "numba", "linearised": not exact, "from_tangent": True,
+            "newton_iterations": sum(n_iter)}
     for v, q in enumerate(keep):
         if q is None or not col_ok[q]:
             continue
