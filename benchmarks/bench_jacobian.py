@@ -7,7 +7,7 @@ RUN_DIR: an ``eht-vp track`` run folder (e.g. of the shared real movie); LOOP_DI
 ``eht-vp loop`` output on it (its report.json gives the final fit's values and free
 parameters). At those values the weighted Jacobian of the final fit is computed three ways —
 forward differences from a model run per column (``Objective.use_tangents = False``, the runs
-on the problem's threads), the same columns from one pass of forward sensitivities
+on the problem's threads, the model's memo emptied first), the same columns from one pass of forward sensitivities
 (``predict_near``: each stepped point its own run to the integrator's tolerance), and the
 first-order sensitivities alone — and timed (process CPU and wall). Printed: CPU/wall per
 Jacobian, one model run for scale, and the largest relative column difference from the
@@ -78,8 +78,14 @@ def main() -> None:
     _, (c_run, w_run) = timed(lambda: model._simulate(values), a.repeats)
     print(f"one model run: CPU {1e3 * c_run:.1f} ms, wall {1e3 * w_run:.1f} ms")
 
+    def run_per_column():
+        with model._memo_lock:  # the model memoises its runs: time real runs
+            model._memo.clear()
+            model._memo_bytes = 0
+        return obj.jac(x, f0)
+
     Objective.use_tangents = False
-    J_fd, (c_fd, w_fd) = timed(lambda: obj.jac(x, f0), a.repeats)
+    J_fd, (c_fd, w_fd) = timed(run_per_column, a.repeats)
     Objective.use_tangents = True
     J_ex, (c_ex, w_ex) = timed(lambda: obj.jac(x, f0), a.repeats)
     exact = model.predict_linearised
