@@ -131,3 +131,16 @@ def test_missing_library_names_the_extra(tzc, monkeypatch):
     with pytest.raises(MissingExtraError, match=r'pip install "napari-eht-vp\[czi\]"'):
         read_video(tzc[0], channel=0, z=0)
     assert try_read_video(tzc[0]) is None
+
+
+def test_plane_counts_for_the_front_ends(tzc, tmp_path):
+    """What napari's 1. Setup offers to choose: channels and planes (scenes as position), none for
+    a single time series."""
+    from napari_eht_vp.core.video import stack_planes, try_read_video
+
+    path, f = tzc
+    assert stack_planes(path) == {"channel": 2, "z": 2}
+    v = try_read_video(path, channel=1, z=1)
+    np.testing.assert_array_equal(np.asarray(v.data), f[:, 1, 1])
+    write_czi(tmp_path / "t.czi", {(0, t, 0, 0): f[t, 0, 0] for t in range(7)})
+    assert stack_planes(tmp_path / "t.czi") == {}

@@ -188,3 +188,27 @@ def test_track_cli_on_a_two_position_nd2(tmp_path):
     force = pd.read_csv(tmp_path / "run" / "force.csv")["force_uN"].to_numpy()
     truth = rec.truth.force_uN(K).force_uN
     assert abs(force.max() / truth.max() - 1) < 0.03
+
+
+def test_napari_opens_a_multi_position_file_and_setup_picks_the_plane(tpzc, make_napari_viewer, qtbot):
+    """The T×P×Z×C file opens in napari at position 0, z-plane 0, channel 0 (it was refused: the
+    reader returned None); 1. Setup's channel / z-plane / position fields pick another plane, and
+    the session carries it (eht-vp track --channel/--z/--position)."""
+    from napari_eht_vp._napari.reader import get_reader
+    from napari_eht_vp._napari.widgets.setup import SetupWidget
+    from napari_eht_vp.core.video import stack_planes
+
+    path, frames = tpzc
+    assert stack_planes(path) == {"channel": 2, "z": 3, "position": 2}
+    viewer = make_napari_viewer()
+    w = SetupWidget(viewer)
+    qtbot.addWidget(w)
+    (data, kwargs, kind), = get_reader(str(path))(str(path))
+    layer = viewer.add_image(data, **kwargs)
+    assert np.array_equal(np.asarray(layer.data[:]), frames[:, 0, 0, 0])
+    assert not w.planes_box.isHidden() and w.plane_spins["position"].maximum() == 1
+    w.apply_planes(channel=1, z=2, position=1)
+    assert np.array_equal(np.asarray(layer.data[:]), frames[:, 1, 2, 1])
+    assert [w.plane_spins[k].value() for k in ("channel", "z", "position")] == [1, 2, 1]
+    s = w.session()
+    assert (s.channel, s.z, s.position) == (1, 2, 1)

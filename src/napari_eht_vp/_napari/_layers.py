@@ -105,14 +105,15 @@ def video_layer_data(video, name: str | None = None, planes: dict | None = None)
     return data, kwargs, "image"
 
 
-def read_recording(path, channel: int | None = None, z: int | None = None):
+def read_recording(path, channel: int | None = None, z: int | None = None, position: int | None = None):
     """``(video, planes)`` of the recording at ``path``, or None when it cannot be read. A 4-D/5-D
-    TIFF stack is read at the given ``channel`` / ``z`` (0 where not given); ``planes`` is then
-    ``{"channel": (index, count), ...}`` for :func:`video_layer_data`, else None."""
+    stack (TIFF, ND2, CZI) is read at the given ``channel`` / ``z`` / ``position`` (0 where not
+    given); ``planes`` is then ``{"channel": (index, count), ...}`` for :func:`video_layer_data`,
+    else None."""
     from ..core.video import stack_planes, try_read_video
 
     counts = stack_planes(path)
-    chosen = {"channel": channel, "z": z}
+    chosen = {"channel": channel, "z": z, "position": position}
     planes = {k: (int(chosen[k] or 0), n) for k, n in counts.items()}
     video = try_read_video(path, **{k: i for k, (i, _) in planes.items()})
     if video is None:
@@ -121,8 +122,8 @@ def read_recording(path, channel: int | None = None, z: int | None = None):
 
 
 def chosen_planes(metadata: dict | None) -> dict:
-    """``{"channel": i, "z": j}`` chosen for the recording of an image layer (only the axes the
-    file has; empty for a plain stack): what the session file's ``channel`` / ``z`` hold."""
+    """``{"channel": i, "z": j, "position": k}`` chosen for the recording of an image layer (only
+    the axes the file has; empty for a plain stack): what the session file's entries hold."""
     return {k: int(v[0]) for k, v in (eht_meta(metadata).get("planes") or {}).items()}
 
 

@@ -102,7 +102,8 @@ def run_folder_layers(run_dir, gain: float | None = None) -> list:
     video_path, named = resolve_video(p, session, summary)
     if video_path is not None:
         got = L.read_recording(video_path, channel=session.channel if session is not None else None,
-                               z=session.z if session is not None else None)
+                               z=session.z if session is not None else None,
+                               position=session.position if session is not None else None)
         if got is not None:
             video = got[0].with_metadata(fps=fps, pixel_size_um=px)
             data, kwargs, kind = L.video_layer_data(video, planes=got[1])

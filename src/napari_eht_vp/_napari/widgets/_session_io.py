@@ -22,7 +22,8 @@ def state_to_session(state: dict):
     if state.get("pillars"):
         pillars = pillars.replace(left=state["pillars"]["left"], right=state["pillars"]["right"])
     kwargs = dict(
-        video=state.get("video_path"), channel=state.get("channel"), z=state.get("z"), fps=state.get("fps"), pixel_size_um=state.get("pixel_size_um"),
+        video=state.get("video_path"), channel=state.get("channel"), z=state.get("z"),
+        position=state.get("position"), fps=state.get("fps"), pixel_size_um=state.get("pixel_size_um"),
         roi=None if state.get("roi") is None else np.asarray(state["roi"], float).tolist(),
         grid=state.get("grid"), pillars=pillars,
     )
@@ -47,7 +48,8 @@ def session_to_state(session) -> dict:
                    "right": np.asarray(pil.right, float).reshape(-1, 2).tolist()}
     parts = session.particles if session.particles else None  # a ParticleGrid (None: none or empty)
     return {
-        "video_path": session.video, "channel": session.channel, "z": session.z, "fps": session.fps, "pixel_size_um": session.pixel_size_um,
+        "video_path": session.video, "channel": session.channel, "z": session.z,
+        "position": session.position, "fps": session.fps, "pixel_size_um": session.pixel_size_um,
         "roi": None if session.roi is None else np.asarray(session.roi, float), "grid": session.grid,
         "particles": parts, "pillars": pillars, "pillar_params": pil.replace(left=None, right=None),
         "flow": session.flow, "beats": session.beats, "model": session.model,

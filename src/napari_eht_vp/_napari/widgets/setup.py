@@ -101,7 +101,10 @@ class SetupWidget(WorkflowWidget):
         for key, label, tip in (("channel", "channel", "The file holds several channels (C axis): the one to "
                                                        "analyse (0 = the first; eht-vp track --channel)."),
                                 ("z", "z-plane", "The file holds several z-planes (Z axis): the one to analyse "
-                                                 "(0 = the first; eht-vp track --z).")):
+                                                 "(0 = the first; eht-vp track --z)."),
+                                ("position", "position", "The file holds several XY positions (ND2) or scenes "
+                                                         "(CZI): the one to analyse (0 = the first; eht-vp track "
+                                                         "--position).")):
             spin = QSpinBox()
             spin.setToolTip(tip)
             spin.setKeyboardTracking(False)
@@ -246,7 +249,8 @@ class SetupWidget(WorkflowWidget):
 
     def apply_planes(self, **chosen):
         """Show (and analyse) another channel / z-plane of the 4-D/5-D stack: the image layer's
-        frames are read again at the plane chosen in the fields (or given: ``channel=``, ``z=``);
+        frames are read again at the plane chosen in the fields (or given: ``channel=``, ``z=``,
+        ``position=``);
         the ROI, pillars and particles stay."""
         layer = self.image_layer()
         if layer is None:
@@ -267,7 +271,7 @@ class SetupWidget(WorkflowWidget):
         layer.data = video.data
         layer.metadata = L.with_meta(layer.metadata, planes={k: [want[k], int(planes[k][1])] for k in planes})
         self._show_planes(layer)
-        words = ", ".join(f"{'channel' if k == 'channel' else 'z-plane'} {v}" for k, v in want.items())
+        words = ", ".join(f"{'z-plane' if k == 'z' else k} {v}" for k, v in want.items())
         self.status.show_ok(f"Showing {words} of {Path(sub['path']).name}.")
 
     def physical(self) -> tuple[float | None, float | None]:
@@ -677,8 +681,8 @@ class SetupWidget(WorkflowWidget):
         self.state_applied.emit(state)
 
     def _ensure_video(self, path, fps=None, pixel_size_um=None, state=None) -> bool:
-        """Pick (or open) the recording at ``path`` (at the ``channel`` / ``z`` of ``state`` for a
-        4-D/5-D stack); False when it cannot be found or read."""
+        """Pick (or open) the recording at ``path`` (at the ``channel`` / ``z`` / ``position`` of
+        ``state`` for a 4-D/5-D stack); False when it cannot be found or read."""
         state = state or {}
         if not path:
             return self.image_layer() is not None
@@ -686,11 +690,11 @@ class SetupWidget(WorkflowWidget):
             lp = L.eht_meta(lyr.metadata).get("path")
             if lp and Path(lp).resolve() == Path(path).resolve():
                 self.image_picker.set_layer(lyr)
-                self.apply_planes(**{k: state[k] for k in ("channel", "z") if state.get(k) is not None})
+                self.apply_planes(**{k: state[k] for k in ("channel", "z", "position") if state.get(k) is not None})
                 return True
         if not Path(path).exists():
             return False
-        got = L.read_recording(path, channel=state.get("channel"), z=state.get("z"))
+        got = L.read_recording(path, channel=state.get("channel"), z=state.get("z"), position=state.get("position"))
         if got is None:
             return False
         video = got[0].with_metadata(fps=fps, pixel_size_um=pixel_size_um)

@@ -54,11 +54,11 @@ from ..errors import ShortReadWarning, TimeAxisWarning
 from .container import (TIFF_EXTENSIONS, VIDEO_EXTENSIONS, ColorConversionWarning, LazyFrames, Video, natural_sort_key,
                         unit_to_um)
 from .folder import read_folder
-from .nikon import ND2_EXTENSIONS, is_nd2_magic, read_nd2
+from .nikon import ND2_EXTENSIONS, is_nd2_magic, nd2_planes, read_nd2
 from .opencv import VIDEO_IN_MEMORY_BYTES, read_opencv
 from .tiff import is_tiff_magic, read_tiff, tiff_planes
 from .writer import write_tiff
-from .zeiss import CZI_EXTENSIONS, is_czi_magic, read_czi
+from .zeiss import CZI_EXTENSIONS, czi_planes, is_czi_magic, read_czi
 
 __all__ = [
     "Video",
@@ -151,20 +151,29 @@ def read_video(path, *, channel: int | None = None, z: int | None = None,
 
 
 def stack_planes(path) -> dict[str, int]:
-    """The channel / z-plane counts of a multi-channel / multi-plane TIFF stack (4-D, 5-D) that
-    :func:`read_video` needs ``channel=`` / ``z=`` for, e.g. ``{"channel": 2, "z": 3}``; empty for
-    other recordings (ND2/CZI files name theirs in :func:`read_video`'s error)."""
+    """The channel / z-plane (/ position) counts of a multi-channel / multi-plane (4-D, 5-D)
+    recording that :func:`read_video` needs ``channel=`` / ``z=`` / ``position=`` for, e.g.
+    ``{"channel": 2, "z": 3}``: TIFF stacks, ND2 (positions) and CZI (scenes as ``position``);
+    empty for every other recording or one that cannot be opened."""
     p = Path(path)
-    if not p.is_file() or not (p.name.lower().endswith(TIFF_EXTENSIONS) or is_tiff_magic(p)):
+    if not p.is_file():
         return {}
-    return tiff_planes(p)
+    name = p.name.lower()
+    if name.endswith(ND2_EXTENSIONS) or is_nd2_magic(p):
+        return nd2_planes(p)
+    if name.endswith(CZI_EXTENSIONS) or is_czi_magic(p):
+        return czi_planes(p)
+    if name.endswith(TIFF_EXTENSIONS) or is_tiff_magic(p):
+        return tiff_planes(p)
+    return {}
 
 
-def try_read_video(path, *, channel: int | None = None, z: int | None = None) -> Video | None:
+def try_read_video(path, *, channel: int | None = None, z: int | None = None,
+                   position: int | None = None) -> Video | None:
     """Like :func:`read_video` but returns None for files it cannot handle (napari readers),
     including ND2/CZI files whose optional reader library is missing (see
     :func:`missing_extra` to tell the user which extra to install). ``channel`` / ``z``: the
-    plane of a 4-D/5-D stack (see :func:`stack_planes`)."""
+    / ``position``: the plane of a 4-D/5-D stack (see :func:`stack_planes`)."""
     try:
         p = Path(path)
         if p.is_file() and not (p.name.lower().endswith(RECORDING_EXTENSIONS) or is_tiff_magic(p)
@@ -172,7 +181,7 @@ def try_read_video(path, *, channel: int | None = None, z: int | None = None) ->
             return None
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ColorConversionWarning)
-            return read_video(p, channel=channel, z=z)
+            return read_video(p, channel=channel, z=z, position=position)
     except (VideoReadError, MetadataError, OSError, ValueError, RuntimeError):
         return None
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from ..errors import VideoReadError
 from .container import ColorConversionWarning, LazyFrames, Video, file_head, to_gray
-from .planes import fps_from_times, import_extra, read_opened, select_planes
+from .planes import fps_from_times, import_extra, planes_to_choose, read_opened, select_planes
 
 ND2_EXTENSIONS = (".nd2",)
 _FRAME_AXES = ("C", "Y", "X", "S")
@@ -34,6 +34,18 @@ _FRAME_AXES = ("C", "Y", "X", "S")
 def is_nd2_magic(path: Path) -> bool:
     """True when the file starts like an ND2 file (modern chunk magic or legacy JPEG 2000)."""
     return file_head(path, 4) in (b"\xda\xce\xbe\x0a", b"\x00\x00\x00\x0c")
+
+
+def nd2_planes(path: Path) -> dict[str, int]:
+    """The channel / z-plane / position counts :func:`read_nd2` needs a choice for (see
+    :func:`.planes.planes_to_choose`); empty when the file cannot be opened."""
+    try:
+        import nd2
+
+        with nd2.ND2File(str(path)) as f:
+            return planes_to_choose({k: int(v) for k, v in f.sizes.items() if k not in ("Y", "X", "S")})
+    except Exception:  # noqa: BLE001 - no library or not a readable ND2: nothing to choose
+        return {}
 
 
 def read_nd2(path: Path, channel: int | None = None, z: int | None = None, position: int | None = None) -> Video:

@@ -100,3 +100,12 @@ def fps_from_times(path, times_s, what: str, md: dict) -> float | None:
                       f"at {1 / med:.4g} frames/s (dropped frames or a paused acquisition?).",
                       DataWarning, stacklevel=4)
     return 1.0 / med
+
+
+def planes_to_choose(sizes: dict[str, int]) -> dict[str, int]:
+    """``{"channel": n_C, "z": n_Z, "position": n_P}`` for the axes of ``sizes`` (letter → length,
+    as :func:`select_planes` takes them) with more than one entry, when the recording has a time
+    axis (T) beside them: the choices ``read_video`` needs (empty without a T axis)."""
+    if int(sizes.get("T", 1)) < 2:
+        return {}
+    return {name: int(sizes[a]) for a, name in _SELECTORS.items() if int(sizes.get(a, 1)) > 1}

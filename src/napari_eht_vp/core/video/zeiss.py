@@ -28,7 +28,7 @@ import numpy as np
 
 from ..errors import VideoReadError
 from .container import ColorConversionWarning, LazyFrames, Video, file_head, to_gray
-from .planes import import_extra, read_opened, select_planes
+from .planes import import_extra, planes_to_choose, read_opened, select_planes
 
 CZI_EXTENSIONS = (".czi",)
 _PIXEL_DTYPES = {"Gray8": (np.uint8, False), "Gray16": (np.uint16, False), "Gray32Float": (np.float32, False),
@@ -38,6 +38,21 @@ _PIXEL_DTYPES = {"Gray8": (np.uint8, False), "Gray16": (np.uint16, False), "Gray
 def is_czi_magic(path: Path) -> bool:
     """True when the file starts with a ZISRAW file header segment."""
     return file_head(path, 10) == b"ZISRAWFILE"
+
+
+def czi_planes(path: Path) -> dict[str, int]:
+    """The channel / z-plane / scene counts :func:`read_czi` needs a choice for (see
+    :func:`.planes.planes_to_choose`; scenes are ``position``); empty when the file cannot be opened."""
+    try:
+        from pylibCZIrw import czi
+
+        with czi.open_czi(str(path)) as reader:
+            sizes = {k: int(hi - lo) for k, (lo, hi) in reader.total_bounding_box_no_pyramid.items()
+                     if k not in ("X", "Y")}
+            sizes["P"] = len(reader.scenes_bounding_rectangle_no_pyramid or {}) or 1
+        return planes_to_choose(sizes)
+    except Exception:  # noqa: BLE001 - no library or not a readable CZI: nothing to choose
+        return {}
 
 
 def read_czi(path: Path, channel: int | None = None, z: int | None = None, position: int | None = None) -> Video:
