@@ -216,6 +216,19 @@ def test_a_multi_channel_z_stack_gets_a_channel_and_z_plane_choice(make_napari_v
     w2.load_session(tmp_path / "s.json")
     np.testing.assert_array_equal(np.asarray(w2.image_layer().data[:]), stack[:, 1, 2])
     assert w2.plane_spins["channel"].value() == 2 and w2.plane_spins["z"].value() == 1
+    # a results folder whose session.json names the plane reopens the recording at that plane
+    from napari_eht_vp._napari._runfolder import run_folder_layers
+    from napari_eht_vp.core.rundir import make_summary, write_run
+    from napari_eht_vp.core.tracks import Tracks
+
+    pos = np.tile([[[10.0, 10.0]]], (5, 1, 1))
+    tr = Tracks(positions_px=pos, track_id=np.array([1]), row=np.array([0]), col=np.array([0]), fps=50.0,
+                pixel_size_um=1.5, axis_yx=[0.0, 1.0], reference_frame=0, quality=np.ones(1))
+    run = write_run(tmp_path / "run", tr, None, make_summary("track", fps=50.0, pixel_size_um=1.5),
+                    extra=lambda folder: s.save(folder / "session.json", folder=folder))
+    (data, kwargs, _), *_ = run_folder_layers(run)
+    np.testing.assert_array_equal(np.asarray(data[:]), stack[:, 1, 2])
+    assert L.chosen_planes(kwargs["metadata"]) == {"channel": 2, "z": 1}
     # a plain (T, Y, X) stack: no fields
     tifffile.imwrite(tmp_path / "plain.tif", stack[:, 0, 0], imagej=True, metadata={"axes": "TYX"})
     for data, kwargs, kind in get_reader(str(tmp_path / "plain.tif"))(str(tmp_path / "plain.tif")):
