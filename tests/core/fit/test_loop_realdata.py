@@ -5,7 +5,9 @@ The movie is tracked as a user does (``eht-vp track --auto-roi --pillar-mask ...
 cores) adds ``contractility_field`` and ``transverse_expansion``; E, determined by the base fit
 (86 ± 12 kPa), is no longer separable from the tension once the field is in (± 80 %), so it is
 held where the base put it and the report says so. The lever (``attachment_height``) that matches
-the pillar force lowers the held-out χ² by 8.8 % there (the rule asks 10 %). Here, to keep the test
+the pillar force lowers the pooled held-out χ² by only 8.8 % there, but the force misfit above its
+honest noise by ~80 %: it is accepted on the force (docs/closed_loop.md §4; the full search adds it
+jointly with the widening at step 2: 1.323 / 1.371 µm, force 0.28 / 0.95 µN). Here, to keep the test
 to 3–5 min, :func:`run_loop` runs with its defaults on the field and the widening, and the lever
 is then refitted on that model with :func:`refit_with` (E rule included). Tolerances come from the
 spread between the search paths measured:
@@ -109,6 +111,10 @@ def test_real_recording_lever_matches_the_force(real_loop):
     """The documented final model (field + lever + widening): the pillar force within 1 uN RMS."""
     rep, lever = real_loop
     fit = lever.fit
+    # the force is its own evidence (its misfit is far above the model's 0.18 % discretisation error
+    # and the 0.067 um tracking scatter): accepted although the pooled held-out chi2 falls < 10 %
+    assert lever.accepted and lever.reason.startswith("accepted on the force"), lever.reason
+    assert rep.problem.noise.deflection_rel_error < 0.01  # measured 0.0018 (E 86 kPa)
     # measured 1.372 (full search, step 3) / 1.366 um (E at the range top, held at 94 kPa); force 0.27 /
     # 0.95 uN fitted / held out, against 2.17 / 2.34 uN without the lever
     assert fit.rms_heldout_um <= 1.45 and fit.rms_train_um <= 1.4

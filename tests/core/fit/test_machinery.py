@@ -196,3 +196,68 @@ def test_fit_and_diagnose_options_are_validated_params():
             DiagnoseOptions(**bad)
     with pytest.raises(InputError, match="unknown parameter"):
         FitOptions.from_dict({"max_row": 3})
+
+
+def test_force_evidence_counts_only_the_misfit_above_its_honest_noise():
+    """The force as its own evidence (docs/closed_loop.md §4): with the balanced weight, a refit
+    that removes a force misfit far above the deflection noise is carried by it; a misfit of the
+    size of the model's own discretisation error (Noise.deflection_rel_error) is not evidence;
+    with pure noise weights the pooled χ² alone decides; worse displacements veto."""
+    from types import SimpleNamespace
+
+    from napari_eht_vp.core.fit.diagnose import force_evidence, paired_z
+    from napari_eht_vp.core.fit.problem import Noise
+
+    rng = np.random.default_rng(3)
+    ref = rng.normal(size=2000)
+    assert paired_z(ref, ref, 1.0) == 0.0
+    assert paired_z(1.1 * ref, ref, 1.0) > 10 and paired_z(0.9 * ref, ref, 1.0) < -10
+
+    T, N = 200, 6
+    t = np.arange(T) / 50.0
+    beat = np.clip(np.sin(2 * np.pi * t), 0, None)
+    defl = np.column_stack([5.0 * beat, 8.0 * beat])  # µm
+    disp = np.zeros((T, N, 2))
+    sd, sdef = 0.05, 0.02
+    meas_disp = disp + rng.normal(0, sd, disp.shape)
+    meas_defl = defl + rng.normal(0, sdef, defl.shape)
+    held = np.zeros(T, bool)
+    held[150:] = True
+
+    def problem(weight, rel=0.0):
+        m = _measured(meas_disp, t, meas_defl, (2.0, 2.0))
+        noise = Noise(sd, sdef, 0.0, 1.0, "test", deflection_rel_error=rel)
+        return FitProblem(measured=m, model=None, noise=noise, train=~held, heldout=held, deflection_weight=weight)
+
+    def fit(gain, disp_scale=0.0):
+        return SimpleNamespace(prediction=Prediction(disp + disp_scale * rng.normal(0, sd, disp.shape), gain * defl))
+
+    right, short = fit(1.0), fit(0.98)  # a 2 % short model force: 0.1-0.16 µm at peak, 5-8 σ of the tracking
+    ok, text = force_evidence(problem(np.sqrt(N)), short, right, 0.10)
+    assert ok and "force misfit above its noise" in text
+    assert not force_evidence(problem(1.0), short, right, 0.10)[0]  # pure noise weights: pooled χ² only
+    ok, text = force_evidence(problem(np.sqrt(N), rel=0.03), short, right, 0.10)  # within the model's own error
+    assert not ok and "within its noise" in text
+    worse = fit(1.0, disp_scale=1.0)  # the force fixed at the cost of the displacements
+    ok, text = force_evidence(problem(np.sqrt(N)), short, worse, 0.10)
+    assert not ok and "displacements z = +" in text
+
+
+def test_refined_network_splits_bands_and_keeps_the_ends():
+    """The discretisation estimate's finer grid: a band-centred rows × cols strip refined once is
+    the 2·rows × (2·cols − 1) strip over the same length and width (same pillars)."""
+    from napari_eht_vp.core.fit.base import refined_network
+    from napari_eht_vp.core.model import Network
+
+    coarse = Network.rectangular(5, 15, 600.0, 160.0, pillar_gap_um=700.0, origin_yx_um=(100.0, 100.0))
+    want = Network.rectangular(10, 29, 600.0, 160.0, pillar_gap_um=700.0, origin_yx_um=(100.0, 100.0))
+    fine = refined_network(coarse)
+    order = np.lexsort((fine.col, fine.row))
+    worder = np.lexsort((want.col, want.row))
+    np.testing.assert_allclose(fine.positions_um[order], want.positions_um[worder], atol=1e-9)
+    np.testing.assert_allclose(fine.pillar_left_um, want.pillar_left_um)
+    h = fine.element_kind == 0
+    assert np.isclose(np.sum(fine.width_um[h]) / (fine.n_cols - 1), 160.0)  # the same width
+    holed = Network.from_grid(coarse.positions_um[1:], coarse.row[1:], coarse.col[1:], axis_yx=coarse.axis_yx,
+                              pillar_left_um=coarse.pillar_left_um, pillar_right_um=coarse.pillar_right_um)
+    assert refined_network(holed) is None

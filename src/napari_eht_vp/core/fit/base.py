@@ -338,6 +338,12 @@ def fit_base(run: RunData | FitProblem, options: FitOptions | None = None, *, mo
         "E_separability": sep, "relaxation_time_s": tau, "rise_s": float(fit.values.get("rise_s", float("nan"))),
         "zero_motion": problem.zero_motion(),
     }
+    # the model's own error of the pillar deflections (mesh refinement): part of the noise of the
+    # force evidence that the acceptance rule reads (diagnose.force_evidence)
+    disc = discretisation_error(problem, fit)
+    if disc:
+        problem.noise.deflection_rel_error = float(disc["rel"])
+        fit.info["discretisation"] = disc
     if tau > fit.values.get("rise_s", np.inf):
         fit.notes.append(f"the fit is drag-dominated: relaxation time τ ≈ {tau:.3g} s exceeds the twitch rise time "
                          f"({fit.values['rise_s']:.3g} s), so the motion lags the tension — not the quasi-static "
@@ -345,3 +351,67 @@ def fit_base(run: RunData | FitProblem, options: FitOptions | None = None, *, mo
     fit.nfev = problem.n_calls - calls0
     fit.elapsed_s = time.perf_counter() - t0
     return fit
+
+
+def refined_network(network):
+    """The network of ``network``'s grid refined once in each direction, same pillars and rims:
+    (R, C) nodes -> (2R, 2C − 1). Every row stands for a band of the tissue's width (its
+    tributary share, :mod:`~napari_eht_vp.core.model.network`), so each band is split in two
+    with rows at a quarter of the row spacing either side (edge rows extrapolated: the refined
+    grid covers the same width); columns get a node half-way between neighbours (the end
+    columns, where the connectors start, stay). None for a grid with holes or a single row."""
+    from ..model import Network  # noqa: PLC0415
+
+    rows, cols = np.unique(network.row), np.unique(network.col)
+    R, C = rows.size, cols.size
+    if R < 2 or network.n_nodes != R * C:
+        return None
+    table = np.full((R, C, 2), np.nan)
+    table[np.searchsorted(rows, network.row), np.searchsorted(cols, network.col)] = network.positions_um
+    if not np.all(np.isfinite(table)):
+        return None
+    # rows at fractional indices r ± 1/4 (linear in the row index, extrapolated at the edges)
+    up = np.concatenate([table[1:] - table[:-1], table[-1:] - table[-2:-1]])  # towards the next row
+    down = np.concatenate([table[1:2] - table[:1], table[1:] - table[:-1]])  # from the previous row
+    bands = np.empty((2 * R, C, 2))
+    bands[0::2] = table - 0.25 * down
+    bands[1::2] = table + 0.25 * up
+    fine = np.empty((2 * R, 2 * C - 1, 2))
+    fine[:, ::2] = bands
+    fine[:, 1::2] = 0.5 * (bands[:, 1:] + bands[:, :-1])
+    rr, cc = np.meshgrid(np.arange(2 * R), np.arange(2 * C - 1), indexing="ij")
+    return Network.from_grid(fine.reshape(-1, 2), rr.ravel(), cc.ravel(), axis_yx=network.axis_yx,
+                             pillar_left_um=network.pillar_left_um, pillar_right_um=network.pillar_right_um,
+                             pillar_radius_um=tuple(np.broadcast_to(network.pillar_radius_um, (2,))))
+
+
+def discretisation_error(problem: FitProblem, fit: FitResult) -> dict:
+    """The model's own discretisation error of the pillar deflections at ``fit``: the same
+    parameters simulated on the grid refined once in each direction (:func:`refined_network`;
+    the drag per node scaled by N/N_fine so that the total drag is the same), and the RMS
+    difference of the two pillars' deflections over all frames relative to the RMS deflection.
+
+    The network is not mesh-converged: its deflections change by ~1–3 % between a 5 × 16 grid
+    and finer ones (docs/model.md), which is far above the pillar-tracking scatter on clean
+    data, so it belongs in the noise of the force evidence (:meth:`~.problem.Noise.deflection_sigma`).
+    Returns {"rel": ε, "abs_um": RMS difference µm, "grid": [rows, cols] fine}; empty when the
+    problem's model is not the network model or the grid has holes."""
+    from .forward import NetworkModel  # noqa: PLC0415
+
+    model = problem.model
+    if not isinstance(model, NetworkModel) or fit.prediction is None or fit.prediction.deflection_um is None:
+        return {}
+    fine_net = refined_network(model.network)
+    if fine_net is None:
+        return {}
+    fine = NetworkModel(fine_net, model.time_s, model.reference_frame, template=model.template)
+    values = {**problem.fixed, **fit.values}
+    values["gamma_uN_s_per_um"] = float(values["gamma_uN_s_per_um"]) * model.network.n_nodes / fine_net.n_nodes
+    pf = fine(values)
+    if pf.deflection_um is None or not np.all(np.isfinite(pf.deflection_um)):
+        return {}
+    d0 = np.asarray(fit.prediction.deflection_um, float)
+    diff = np.asarray(pf.deflection_um, float) - d0
+    den = float(np.sqrt(np.mean(d0**2)))
+    ab = float(np.sqrt(np.mean(diff**2)))
+    return {"rel": ab / den if den > 0 else 0.0, "abs_um": ab, "grid": [fine_net.n_rows, fine_net.n_cols]}

@@ -373,6 +373,70 @@ def heldout_residual(problem: FitProblem, fit: FitResult) -> np.ndarray:
     return rh / c if rh.size == c.size else rh
 
 
+Z_PAIRED = 2.0
+"""Paired-test threshold (standard errors) of the loop: refits whose held-out χ² is within it of
+the best are tied (``loop._choose``), and a displacement block worse by more than it vetoes an
+acceptance carried by the force evidence (:func:`force_evidence`)."""
+
+
+def paired_z(new: np.ndarray, ref: np.ndarray, kappa: float) -> float:
+    """How many standard errors the χ² of residual ``new`` exceeds that of ``ref`` (the same
+    components): Δχ² / √(κ Σ dᵢ²) with dᵢ = newᵢ² − refᵢ², κ ≥ 1 the noise correlation
+    inflation — the paired test of the loop's tie rule. 0 when they are identical."""
+    d = np.asarray(new, float) ** 2 - np.asarray(ref, float) ** 2
+    se = math.sqrt(max(float(kappa), 1.0) * float(d @ d))
+    return float(np.sum(d)) / se if se > 0 else 0.0
+
+
+def force_residual(problem: FitProblem, fit: FitResult, frames: np.ndarray | None = None) -> np.ndarray | None:
+    """Held-out (default) pillar-deflection residual of ``fit`` in units of its honest noise
+    (:meth:`~.problem.Noise.deflection_sigma`: tracking scatter and the model's discretisation
+    error), flattened; None without deflections or frames."""
+    f = problem.heldout if frames is None else frames
+    m = problem.measured
+    pred = fit.prediction
+    if not problem.has_deflection or pred is None or pred.deflection_um is None or not np.any(f):
+        return None
+    d = m.deflection_um[f]
+    return ((d - np.asarray(pred.deflection_um)[f]) / problem.noise.deflection_sigma(d)).ravel()
+
+
+def force_evidence(problem: FitProblem, old: FitResult, new: FitResult, need: float) -> tuple[bool, str]:
+    """Whether the pillar force, judged on its own, shows that ``new`` explains what ``old``
+    misses: (carried, text).
+
+    The held-out χ² pools ~100 displacement components per deflection sample, so a refit that
+    fixes the force hardly moves it. The force is its own evidence when the fit weights it as
+    such (``deflection_weight`` > 1, the balanced default; with pure noise weights the fit
+    trades the force for the displacements and the pooled χ² is the likelihood it maximises),
+    in units of its honest noise (:func:`force_residual`: on clean synthetic data the model's
+    discretisation error of ~2–3 % of the deflection is 2–5× the tracking scatter). Only the
+    misfit above that noise can be explained: ``old``'s force χ² must exceed its expectation n
+    by ``Z_PAIRED`` standard errors √(2nκ), and that excess must fall by ``need`` (as an RMS: 1 −
+    √(excess_new/excess_old)); the displacements must not get significantly worse (paired test,
+    :func:`paired_z` ≤ ``Z_PAIRED``)."""
+    if not problem.deflection_weight > 1.0:
+        return False, ""
+    a, b = force_residual(problem, old), force_residual(problem, new)
+    if a is None or b is None or a.size != b.size:
+        return False, ""
+    n, kappa = a.size, max(float(problem.noise.inflation), 1.0)
+    ca, cb = float(a @ a), float(b @ b)
+    se = math.sqrt(2.0 * n * kappa)
+    if not ca - n > Z_PAIRED * se:
+        return False, (f"force within its noise (held-out χ²/n = {ca / n:.2g} with the model's own deflection "
+                       f"error of {100 * problem.noise.deflection_rel_error:.2g} %)")
+    g = 1.0 - math.sqrt(max(cb - n, 0.0) / (ca - n))
+    hd = problem.heldout
+    nd = problem.n_disp(hd)
+    ra = heldout_residual(problem, old)[:nd]
+    rb = heldout_residual(problem, new)[:nd]
+    zd = paired_z(rb, ra, kappa)
+    text = (f"force misfit above its noise {-100 * g:+.1f} % (held-out χ²/n {ca / n:.3g} → {cb / n:.3g}), "
+            f"displacements z = {zd:+.1f}")
+    return bool(g >= need and zd <= Z_PAIRED), text
+
+
 def heldout_gain(problem: FitProblem, old: FitResult, new: FitResult) -> float:
     """1 − √(χ²_new / χ²_old) of the held-out χ² (:func:`heldout_chi2`): the relative reduction
     of the held-out residual's norm (for displacements alone, of its RMS). NaN without held-out
@@ -533,9 +597,13 @@ def refit_with(problem: FitProblem, fit: FitResult, score: CandidateScore | list
     where = "held-out" if math.isfinite(hgain) else "training"
     what = f"{where} χ² (displacements + force)" if math.isfinite(hgain) else f"{where} RMS"
     need = 1.0 - (1.0 - opt.min_heldout_gain) ** len(names)  # each added effect its share
-    if not gain >= need:
+    by_force, ftext = (False, "")
+    if not gain >= need and math.isfinite(hgain):
+        by_force, ftext = force_evidence(problem, fit, new, need)
+    if not gain >= need and not by_force:
         reasons.append(f"{what} changes by {-100 * gain:+.1f} % (need −{100 * need:.0f} % or better"
-                       + (f" for {len(names)} effects" if len(names) > 1 else "") + f"; {_rms_change(fit, new)})")
+                       + (f" for {len(names)} effects" if len(names) > 1 else "") + f"; {_rms_change(fit, new)}"
+                       + (f"; {ftext}" if ftext else "") + ")")
     for name in names:
         zs = {k: v for k, v in z.items() if k.split(".", 1)[0] == name}
         if not any(v >= opt.min_z for v in zs.values()):
@@ -557,8 +625,13 @@ def refit_with(problem: FitProblem, fit: FitResult, score: CandidateScore | list
         reasons.append("; ".join(parts) + f": not found — it absorbs misfit ({where} RMS "
                        f"{before:.4g} → {after:.4g} µm) instead of describing an effect")
     accepted = not reasons
-    reason = (f"accepted: ΔBIC = {dbic:.1f}, {what} −{100 * gain:.1f} % ({_rms_change(fit, new)})" if accepted
-              else "; ".join(reasons))
+    if accepted and by_force:
+        reason = (f"accepted on the force: ΔBIC = {dbic:.1f}, {ftext}; pooled {what} only {-100 * gain:+.1f} % "
+                  f"({_rms_change(fit, new)})")
+    elif accepted:
+        reason = f"accepted: ΔBIC = {dbic:.1f}, {what} −{100 * gain:.1f} % ({_rms_change(fit, new)})"
+    else:
+        reason = "; ".join(reasons)
     if why_E:
         reason += f" [{new.held['E_kPa']}]"
     evidence = {n: t for n in names if (t := evidence_comparison(problem, n, new.values, new.sigma, new.prediction))}
@@ -567,15 +640,20 @@ def refit_with(problem: FitProblem, fit: FitResult, score: CandidateScore | list
 
 def better_than(problem: FitProblem, big: RefitOutcome, small: RefitOutcome, options: DiagnoseOptions) -> tuple[bool, str]:
     """Whether a joint refit ``big`` earns its extra effect over ``small`` (one of its members):
-    the acceptance rule's ΔBIC and held-out gain measured from ``small``'s fit."""
+    the acceptance rule's ΔBIC and held-out gain (pooled, or the force's own evidence:
+    :func:`force_evidence`) measured from ``small``'s fit."""
     dbic = bic_delta(problem, small.fit, big.fit)
     gain = heldout_gain(problem, small.fit, big.fit)
     what = "held-out χ²"
     if not math.isfinite(gain):
         a, b = small.fit.rms_train_um, big.fit.rms_train_um
         gain, what = (1.0 - b / a if a > 0 else 0.0), "training RMS"
-    ok = dbic < -options.bic_threshold and gain >= options.min_heldout_gain
-    return ok, f"ΔBIC = {dbic:.1f} and {what} changes by {-100 * gain:+.1f} % against {small.effect} alone"
+    by_force, ftext = (False, "")
+    if not gain >= options.min_heldout_gain and what == "held-out χ²":  # the same rule as the acceptance
+        by_force, ftext = force_evidence(problem, small.fit, big.fit, options.min_heldout_gain)
+    ok = dbic < -options.bic_threshold and (gain >= options.min_heldout_gain or by_force)
+    return ok, (f"ΔBIC = {dbic:.1f} and {what} changes by {-100 * gain:+.1f} % against {small.effect} alone"
+                + (f" ({ftext})" if ftext else ""))
 
 
 def default_candidates(exclude=()) -> list[str]:

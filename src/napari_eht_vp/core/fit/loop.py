@@ -20,8 +20,8 @@ from ..rundir import RunData
 from .base import E_at_edge, E_loose, base_params_for, build_problem, decide_E, fit_base
 from .optimiser import FitResult
 from .options import DiagnoseOptions, FitOptions
-from .diagnose import (better_than, contradiction, default_candidates, heldout_chi2, heldout_residual, joint_gate, refit_with,
-                       score_candidates)
+from .diagnose import (Z_PAIRED, better_than, contradiction, default_candidates, heldout_chi2, heldout_residual,
+                       joint_gate, paired_z, refit_with, score_candidates)
 from .library import FIT_EFFECTS
 from .problem import FitProblem
 
@@ -95,7 +95,7 @@ def _describe_effect(name: str, fit: FitResult) -> str:
     return f"{name}: {txt} [{unc}]"
 
 
-def _choose(problem, passing: list, z_tie: float = 2.0):
+def _choose(problem, passing: list, z_tie: float = Z_PAIRED):
     """The passing refit to add: the lowest held-out χ² with pure noise weights (the held-out
     likelihood; not the held-out displacement RMS alone — a lever and a softer pillar give the
     same displacements, the force tells them apart — and not the fit's re-weighted χ², in which
@@ -110,12 +110,9 @@ def _choose(problem, passing: list, z_tie: float = 2.0):
     res = [heldout_residual(problem, r.fit) for r in passing]
     chi2 = [float(x @ x) for x in res]
     b = int(np.argmin(chi2))
-    kappa = max(float(problem.noise.inflation), 1.0)
 
     def tied(i):
-        d = res[i] ** 2 - res[b] ** 2
-        se = math.sqrt(kappa * float(d @ d))
-        return i == b or (chi2[i] - chi2[b]) < z_tie * se
+        return i == b or paired_z(res[i], res[b], problem.noise.inflation) < z_tie
 
     def n_params(r):
         return sum(1 for k in r.fit.free if k.split(".", 1)[0] in r.effects)

@@ -285,6 +285,9 @@ class Noise:
     one pillar deflection (µm). ``rho``: lag-1 autocorrelation of the displacement noise in
     time; ``inflation`` = (1 + ρ)/(1 − ρ) ≥ 1 is the variance inflation of sums over frames
     (the effective number of independent samples is m / inflation). ``method`` says how.
+    ``deflection_rel_error``: the model's own relative error of the simulated pillar deflections
+    (its discretisation, :func:`~.base.discretisation_error`; 0 until measured) — part of the
+    noise of the force evidence (:meth:`deflection_sigma`), not of the fit's weights.
     """
 
     sigma_disp_um: float
@@ -292,9 +295,17 @@ class Noise:
     rho: float
     inflation: float
     method: str
+    deflection_rel_error: float = 0.0
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+    def deflection_sigma(self, deflection_um: np.ndarray) -> np.ndarray:
+        """σ (µm) of the measured-minus-simulated deflections ``deflection_um`` (T, 2): the
+        tracking scatter and the model's discretisation error ε·|δ| in quadrature."""
+        d = np.asarray(deflection_um, float)
+        s = float(self.sigma_defl_um or 0.0)
+        return np.sqrt(s * s + (float(self.deflection_rel_error) * d) ** 2)
 
 
 def _rest_segments(activity: np.ndarray, min_len: int) -> list[slice]:

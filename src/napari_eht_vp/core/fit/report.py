@@ -374,7 +374,9 @@ def markdown(d: dict) -> str:
     nz = d["noise"]
     L.append(f"Noise: σ = {nz['sigma_disp_um']:.3g} µm per displacement component"
              + (f", σ = {nz['sigma_defl_um']:.3g} µm per pillar deflection" if nz.get("sigma_defl_um") else "")
-             + f" ({nz['method']}; lag-1 correlation {nz['rho']:.2f}).\n")
+             + f" ({nz['method']}; lag-1 correlation {nz['rho']:.2f})"
+             + (f"; the model's own error of the deflections (grid refined once) {100 * nz['deflection_rel_error']:.2g} % "
+                "of them, part of the force evidence's noise" if nz.get("deflection_rel_error") else "") + ".\n")
     L.append("| | base model | final model |\n|---|---|---|")
     L.append(f"| RMS displacement residual, fitted frames (µm) | {_fmt(d['rms_before_um'])} | {_fmt(d['rms_after_um'])} |")
     L.append(f"| … % of peak displacement | {_fmt(d['rms_before_percent_of_peak'], 3)} | {_fmt(d['rms_after_percent_of_peak'], 3)} |")
