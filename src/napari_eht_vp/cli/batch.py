@@ -78,7 +78,8 @@ def run(args) -> int:
         handler = logging.StreamHandler(sys.stderr)
         handler.setFormatter(logging.Formatter("eht-vp batch: %(message)s"))
         pkg_log.addHandler(handler)
-        level, pkg_log.level = pkg_log.level, logging.INFO
+        level = pkg_log.level
+        pkg_log.setLevel(logging.INFO)  # setLevel, not .level =: it clears the loggers' isEnabledFor caches
     try:
         # a bar on a terminal, plain "recordings: 2/4 recordings (50 %)" lines when piped (as every command)
         with Progress("recordings", unit="recording", enabled=not args.quiet) as progress:
