@@ -156,7 +156,8 @@ def signature(problem: FitProblem, fit: FitResult, effect: str) -> tuple[np.ndar
             plan.append((j, [(xp, 1.0), (xm, -1.0)], 2 * h))
     points = [x for _, pts, _ in plan for x, _ in pts]
     vals = [obj.values(x) for x in points]
-    res = iter([obj.residual(v, pred) for v, pred in zip(vals, problem.predict_many(vals))])
+    preds = problem.predict_near(obj.values(x0), vals)  # one sensitivity pass along the null's run
+    res = iter([obj.residual(v, pred) for v, pred in zip(vals, preds)])
     for j, pts, den in plan:
         if len(pts) == 1:
             J[:, j] = (next(res) - r0) / den
