@@ -16,7 +16,6 @@ priors and regularisation terms, dimensionless).
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import math
 import time
@@ -27,6 +26,7 @@ from scipy.optimize import least_squares
 
 from .problem import BASE_DOC as _BASE_DOC
 from .problem import FitProblem, FreeParam, Prediction
+from ..threads import one_blas_thread  # re-exported: the fit and the loop use it
 
 __all__ = ["FitResult", "Objective", "least_squares_fit", "evaluate", "covariance", "identifiability_notes",
            "one_blas_thread"]
@@ -200,21 +200,6 @@ def _interior(x, lb, ub):
     span = np.where(np.isfinite(ub - lb), ub - lb, 1.0)
     eps = 1e-6 * np.maximum(span, 1e-12)
     return np.clip(x, lb + eps, ub - eps)
-
-
-def one_blas_thread():
-    """Context: the BLAS/LAPACK libraries on one thread (threadpoolctl; a no-op without it).
-
-    The fit's linear algebra is on tall, thin matrices (residuals × parameters: the trust
-    region's SVD, the covariance), small work per call for which a BLAS thread pool mostly waits
-    for its threads — many times slower than one thread when the cores are busy
-    (docs/performance.md). The model's kernels are compiled code, not BLAS.
-    """
-    try:
-        from threadpoolctl import threadpool_limits  # noqa: PLC0415
-    except ImportError:  # pragma: no cover - a declared dependency
-        return contextlib.nullcontext()
-    return threadpool_limits(limits=1, user_api="blas")
 
 
 def least_squares_fit(problem: FitProblem, free: Sequence[FreeParam], start: dict,
