@@ -52,7 +52,7 @@ from .roi import as_polygon, check_roi, expand_bbox, roi_bbox, roi_mask, suggest
 from .excel import write_summary_xlsx
 from .rundir import RunData, make_summary, write_json, write_run
 from .session import Session
-from .threads import one_blas_thread
+from .threads import on_one_blas_thread
 from .tracking import DOUBTFUL_QUALITY, FlowCache, resolve_reference, track_points
 from .tracks import Tracks, axis_from_points
 
@@ -135,6 +135,7 @@ def _refine_mask(roi_poly, shape, vp, axis, margin_px: float = REFINE_AXIAL_MARG
     return m & (s >= s_vp.min() - margin_px) & (s <= s_vp.max() + margin_px)
 
 
+@on_one_blas_thread  # idle BLAS threads would spin on the cores the kernels' threads use
 def run_track(
     video=None,
     session: Session | str | Path | None = None,
@@ -197,16 +198,6 @@ def run_track(
     """
     if out_dir is not None:
         check_output_folder(out_dir)  # before the computation, not after it
-    with one_blas_thread():  # idle BLAS threads would spin on the cores the kernels' threads use
-        return _run_track(video, session, out_dir=out_dir, roi=roi, auto_roi=auto_roi, pillars=pillars, grid=grid,
-                          particles=particles, fps=fps, pixel_size_um=pixel_size_um, flow=flow, beats=beats,
-                          progress=progress, cache=cache, truth=truth, command=command,
-                          measure_background=measure_background, figures=figures, pillar_mask=pillar_mask,
-                          auto_pillars=auto_pillars)
-
-
-def _run_track(video, session, *, out_dir, roi, auto_roi, pillars, grid, particles, fps, pixel_size_um, flow, beats,
-               progress, cache, truth, command, measure_background, figures, pillar_mask, auto_pillars) -> TrackResult:
     st = _inputs(video, session, pillars=pillars, grid=grid, fps=fps, pixel_size_um=pixel_size_um, flow=flow,
                  beats=beats, pillar_mask=pillar_mask, auto_pillars=auto_pillars, roi=roi)
     _frames(st)

@@ -10,8 +10,9 @@ docs/performance.md).
 from __future__ import annotations
 
 import contextlib
+import functools
 
-__all__ = ["one_blas_thread"]
+__all__ = ["one_blas_thread", "on_one_blas_thread"]
 
 
 def one_blas_thread():
@@ -22,3 +23,14 @@ def one_blas_thread():
     except ImportError:  # pragma: no cover - a declared dependency
         return contextlib.nullcontext()
     return threadpool_limits(limits=1, user_api="blas")
+
+
+def on_one_blas_thread(fn):
+    """Decorator: ``fn`` runs inside :func:`one_blas_thread` (signature and docstring kept)."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with one_blas_thread():
+            return fn(*args, **kwargs)
+
+    return wrapper

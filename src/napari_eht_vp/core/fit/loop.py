@@ -17,8 +17,9 @@ import time
 import numpy as np
 
 from ..rundir import RunData
+from ..threads import on_one_blas_thread
 from .base import E_at_edge, E_loose, base_params_for, build_problem, decide_E, fit_base
-from .optimiser import FitResult, one_blas_thread
+from .optimiser import FitResult
 from .options import DiagnoseOptions, FitOptions
 from .diagnose import (Z_PAIRED, better_than, contradiction, default_candidates, heldout_chi2, heldout_residual,
                        joint_gate, paired_z, refit_with, score_candidates)
@@ -131,6 +132,7 @@ def _E_reference(fit: FitResult, fopt: FitOptions, what: str) -> tuple | None:
     return E, f"where {what} determined it ({E:.3g} ± {sE:.2g} kPa)"
 
 
+@on_one_blas_thread  # the candidates' and fields' SVDs on tall thin matrices
 def run_loop(run: RunData | None = None, fit_options: FitOptions | None = None, *,
              diagnose_options: DiagnoseOptions | None = None, candidates: list[str] | None = None,
              problem: FitProblem | None = None, model=None, progress=None) -> LoopReport:
@@ -144,12 +146,6 @@ def run_loop(run: RunData | None = None, fit_options: FitOptions | None = None, 
     model : a forward model to use instead of the network model (tests, custom models).
     progress : optional callable(str) for progress messages.
     """
-    with one_blas_thread():  # the candidates' and fields' SVDs on tall thin matrices (optimiser.one_blas_thread)
-        return _run_loop(run, fit_options, diagnose_options=diagnose_options, candidates=candidates,
-                         problem=problem, model=model, progress=progress)
-
-
-def _run_loop(run, fit_options, *, diagnose_options, candidates, problem, model, progress) -> LoopReport:
     t0 = time.perf_counter()
     fopt = fit_options or FitOptions()
     dopt = diagnose_options or DiagnoseOptions()
