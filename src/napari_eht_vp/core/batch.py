@@ -31,6 +31,7 @@ import io
 import json
 import logging
 import os
+import threading
 import time
 import traceback
 from pathlib import Path
@@ -237,6 +238,23 @@ def _marker(run_dir: Path) -> dict | None:
         return None
 
 
+_IMPORT_LOCK = threading.Lock()
+
+
+def _import_once() -> None:
+    """The tracking pipeline and matplotlib imported under a lock: the scheduler's worker threads
+    start recordings at the same time, and a thread that imports matplotlib while another is
+    still initialising it can get the half-initialised module ("partially initialized module
+    'matplotlib' has no attribute 'rcParams'")."""
+    with _IMPORT_LOCK:
+        import matplotlib.backends.backend_agg  # noqa: F401, PLC0415
+        import matplotlib.collections  # noqa: F401, PLC0415
+        import matplotlib.figure  # noqa: F401, PLC0415
+        import matplotlib.path  # noqa: F401, PLC0415
+
+        from . import figures, pipeline  # noqa: F401, PLC0415
+
+
 def run_one(job: dict, out_dir, settings: dict | None = None) -> dict:
     """Track one recording into ``out_dir/<job name>`` (and run the closed loop with
     ``settings["loop"]``); return its summary row. Never raises: errors go into the row."""
@@ -255,6 +273,7 @@ def run_one(job: dict, out_dir, settings: dict | None = None) -> dict:
     t0 = time.perf_counter()
     stage = "settings"
     try:
+        _import_once()
         if not tracked:  # (a tracked run that now also wants the loop keeps its tracks)
             session = _session_for(job, settings)
             stage = "track"
