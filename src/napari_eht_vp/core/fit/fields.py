@@ -41,6 +41,7 @@ it from the fit context, so the refit fits exactly the chosen layout with the ch
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -52,6 +53,12 @@ from .fitparam import FitParam
 NESTED = (1, 2, 3, 5, 9, 17, 33)
 #: soft constraint on the field's mean (ε in the module docstring)
 MEAN_EPS = 1e-4
+
+
+@functools.lru_cache(maxsize=256)
+def _effect_keys(effect: str, prefix: str, rows: int, cols: int) -> tuple[str, ...]:
+    """The fit's ``"effect.key"`` names of a layout's control points, row by row (memoised: pure)."""
+    return tuple(f"{effect}.{k}" for k in F.layout_keys(prefix, rows, cols))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,8 +123,7 @@ class FieldFit:
         """Smoothness (first differences / τ) and mean (/ε) residuals of the configured layout."""
         cfg = self.config(context)
         R, C = int(cfg["rows"]), int(cfg["cols"])
-        keys = F.layout_keys(self.prefix, R, C)
-        c = np.array([float(values.get(f"{self.effect}.{k}", self.null)) - self.null for k in keys])
+        c = np.array([float(values.get(k, self.null)) - self.null for k in _effect_keys(self.effect, self.prefix, R, C)])
         tau = float(cfg["tau"])
         smooth = F.difference_matrix(R, C) @ c / tau if math.isfinite(tau) else np.zeros(0)
         return np.concatenate([smooth, [F.mean_weights(R, C) @ c / MEAN_EPS]])

@@ -108,7 +108,8 @@ class NetworkModel:
             keys = ("peak_kPa", "onset_s", "rate_hz", "time_scale")
             twitch = tw.replace(**{k: float(values[k]) for k in keys if k in values})
         else:
-            kw = dataclasses.asdict(tw) if isinstance(tw, HillTwitch) else {}
+            # the template's field values (scalars: asdict's deep copy would give the same values)
+            kw = {f.name: getattr(tw, f.name) for f in dataclasses.fields(tw)} if isinstance(tw, HillTwitch) else {}
             for key in ("peak_kPa", "onset_s", "rise_s", "rise_hill", "decay_s", "decay_hill", "rate_hz"):
                 if key in values:
                     kw[key] = float(values[key])

@@ -23,6 +23,8 @@ tissue nodes.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
 from typing import Callable
 
 import numpy as np
@@ -195,13 +197,27 @@ def _field_product(s: Setup, v: dict, prefix: str, null: float, combine):
     """Every layout named in ``v`` evaluated at the element midpoints, combined with ``combine``."""
     out = None
     for (R, C), table in _field.layout_values(v, prefix, null).items():
-        f = _field.interpolation_matrix(s.xi, s.eta, R, C) @ table.ravel()
+        f = _interpolation(s, R, C) @ table.ravel()
         out = f if out is None else combine(out, f)
     if "grid" in v:
         g = np.asarray(v["grid"], float)
-        f = _field.interpolation_matrix(s.xi, s.eta, *g.shape) @ g.ravel()
+        f = _interpolation(s, *g.shape) @ g.ravel()
         out = f if out is None else combine(out, f)
     return out
+
+
+def _interpolation(s: Setup, rows: int, cols: int) -> np.ndarray:
+    """field.interpolation_matrix at the elements' (ξ, η) of ``s`` (memoised, read-only)."""
+    xi, eta = np.ascontiguousarray(s.xi, float), np.ascontiguousarray(s.eta, float)
+    return _interpolation_of(xi.tobytes(), eta.tobytes(), int(rows), int(cols))
+
+
+@functools.lru_cache(maxsize=32)
+def _interpolation_of(xi: bytes, eta: bytes, rows: int, cols: int) -> np.ndarray:
+    """interpolation_matrix of the float64 coordinates in ``xi``/``eta`` (keyed by their bytes and the layout)."""
+    W = _field.interpolation_matrix(np.frombuffer(xi), np.frombuffer(eta), rows, cols)
+    W.setflags(write=False)
+    return W
 
 
 def _contractility_field(s: Setup, v: dict):
@@ -244,6 +260,7 @@ def _transverse_expansion(s: Setup, v: dict):
 
 
 def _field_param(prefix: str, null: float, lower: float, upper: float, unit: str, what: str):
+    @functools.lru_cache(maxsize=4096)  # a pure function of the name (ParamSpec is frozen)
     def spec(name):
         parsed = _field.parse_field_key(name, prefix)
         if parsed is None:
@@ -483,6 +500,27 @@ def _param(*names: str) -> str:
     return ".".join(("model", "effects") + names)
 
 
+_SCHEMAS: dict = {}
+
+
+def _schema(spec: EffectSpec, names: tuple) -> tuple[list, list]:
+    """(unknown parameter names, [(scalar parameter, ParamSpec)] in validation order) of effect
+    ``spec`` given with the parameter ``names`` (in the given order); memoised per (effect, names),
+    the entry kept only while it belongs to that very EffectSpec object."""
+    key = (spec.name, names)
+    hit = _SCHEMAS.get(key)
+    if hit is not None and hit[0] is spec:
+        return hit[1], hit[2]
+    valid = set(spec.parameters) | set(spec.extras)
+    unknown = sorted(p for p in set(names) - valid if spec.param_spec(p) is None)
+    scalars = list(spec.parameters.items())
+    scalars += [(p, spec.param_spec(p)) for p in names if p not in spec.parameters and p not in spec.extras]
+    if len(_SCHEMAS) >= 4096:
+        _SCHEMAS.clear()
+    _SCHEMAS[key] = (spec, unknown, scalars)
+    return unknown, scalars
+
+
 def validate_effects(effects: dict | None) -> dict:
     """Check effect and parameter names and values; fill missing scalar parameters with nulls.
 
@@ -501,16 +539,14 @@ def validate_effects(effects: dict | None) -> dict:
         if not isinstance(values, dict):
             raise InputError(f"Effect {name!r}: parameters must be a dict, got {type(values).__name__}.",
                              param=_param(name))
-        valid = list(spec.parameters) + list(spec.extras)
-        unknown = sorted(p for p in set(values) - set(valid) if spec.param_spec(p) is None)
+        unknown, scalars = _schema(spec, tuple(values))
         if unknown:
+            valid = list(spec.parameters) + list(spec.extras)
             if spec.dynamic is not None:
                 valid = valid + ["m3x5_0_0-style layout names (see core/model/field.py)"]
             raise InputError(f"Effect {name!r}: unknown parameter(s) {unknown}; valid parameters are {valid}.",
                              param=tuple(_param(name, u) for u in unknown) if len(unknown) > 1 else _param(name, unknown[0]))
         clean = {}
-        scalars = list(spec.parameters.items())
-        scalars += [(p, spec.param_spec(p)) for p in values if p not in spec.parameters and p not in spec.extras]
         for p, ps in scalars:
             v = values.get(p, ps.null)
             try:
@@ -518,7 +554,7 @@ def validate_effects(effects: dict | None) -> dict:
             except (TypeError, ValueError):
                 raise InputError(f"Effect {name!r}: {p} must be a number ({ps.unit}), got {v!r}.",
                                  param=_param(name, p)) from None
-            if not np.isfinite(v):
+            if not math.isfinite(v):
                 raise InputError(f"Effect {name!r}: {p} must be finite, got {v}.", param=_param(name, p))
             if (ps.lower is not None and v < ps.lower) or (ps.upper is not None and v > ps.upper):
                 raise InputError(f"Effect {name!r}: {p} = {v} is outside its range [{ps.lower}, {ps.upper}] {ps.unit}.",
@@ -535,8 +571,18 @@ def validate_effects(effects: dict | None) -> dict:
     return out
 
 
-def make_setup(network, params) -> Setup:
-    """Base per-element arrays from ``params`` (rows' activation scale), then every effect applied."""
+def _element_coordinates(network) -> tuple:
+    """(midpoints (E, 2) µm, their axial coordinate (E,) µm, the nodes' axial min and max µm, ξ (E,),
+    η (E,)) of the network at rest; read-only arrays, memoised on the network keyed by the node
+    positions, pillar positions, axis and element end nodes they are computed from."""
+    arrays = (network.positions_um, network.pillar_left_um, network.pillar_right_um, network.axis_yx,
+              network.element_i, network.element_j)
+    key = ("element_coordinates",) + tuple((np.asarray(a).dtype.str, np.shape(a), np.asarray(a).tobytes())
+                                           for a in arrays)
+    cache = network.__dict__.setdefault("_cache", {})
+    hit = cache.get("element_coordinates")
+    if hit is not None and hit[0] == key:
+        return hit[1]
     E = network.n_elements
     mid = network.element_midpoints_um()
     a_mid, p_mid = network.local_coordinates(mid)
@@ -545,6 +591,17 @@ def make_setup(network, params) -> Setup:
     pmin, pmax = float(p_nodes.min()), float(p_nodes.max())
     xi = 2.0 * (a_mid - amin) / (amax - amin) - 1.0 if amax > amin else np.zeros(E)
     eta = 2.0 * (p_mid - pmin) / (pmax - pmin) - 1.0 if pmax > pmin else np.zeros(E)
+    for a in (mid, a_mid, xi, eta):
+        a.setflags(write=False)
+    out = (mid, a_mid, amin, amax, xi, eta)
+    cache["element_coordinates"] = (key, out)
+    return out
+
+
+def make_setup(network, params) -> Setup:
+    """Base per-element arrays from ``params`` (rows' activation scale), then every effect applied."""
+    E = network.n_elements
+    mid, a_mid, amin, amax, xi, eta = _element_coordinates(network)
     act = np.ones(E)
     if params.activation_scale_rows is not None:
         rs = np.asarray(params.activation_scale_rows, float)

@@ -18,6 +18,7 @@ derivatives.
 
 from __future__ import annotations
 
+import functools
 import re
 
 import numpy as np
@@ -35,10 +36,17 @@ def field_key(prefix: str, rows: int, cols: int, i: int, j: int) -> str:
 
 def parse_field_key(name: str, prefix: str) -> tuple[int, int, int, int] | None:
     """(rows, cols, i, j) of a field parameter name with this prefix, or None if it is not one."""
-    m = _KEY.match(str(name))
+    return _parse_field_key(str(name), prefix)
+
+
+@functools.lru_cache(maxsize=8192)
+def _parse_field_key(name: str, prefix: str) -> tuple[int, int, int, int] | None:
+    """parse_field_key of a str name (memoised: a pure function of the two strings)."""
+    m = _KEY.match(name)
     if m is None or m.group(1) != prefix:
         return None
-    R, C, i, j = (int(g) for g in m.groups()[1:])
+    _, R, C, i, j = m.groups()
+    R, C, i, j = int(R), int(C), int(i), int(j)
     if not (1 <= R <= MAX_ROWS and 1 <= C <= MAX_COLS and i < R and j < C):
         return None
     return R, C, i, j
@@ -46,7 +54,13 @@ def parse_field_key(name: str, prefix: str) -> tuple[int, int, int, int] | None:
 
 def layout_keys(prefix: str, rows: int, cols: int) -> list[str]:
     """All parameter names of a layout, row by row (top row first, left to right)."""
-    return [field_key(prefix, rows, cols, i, j) for i in range(rows) for j in range(cols)]
+    return list(_layout_keys(prefix, int(rows), int(cols)))
+
+
+@functools.lru_cache(maxsize=256)
+def _layout_keys(prefix: str, rows: int, cols: int) -> tuple[str, ...]:
+    """layout_keys as a tuple (memoised: a pure function of prefix and layout)."""
+    return tuple(field_key(prefix, rows, cols, i, j) for i in range(rows) for j in range(cols))
 
 
 def control_coords(n: int) -> np.ndarray:
@@ -120,14 +134,20 @@ def _tributary(n: int) -> np.ndarray:
 
 
 def difference_matrix(rows: int, cols: int) -> np.ndarray:
-    """(n_edges, rows·cols) scaled first differences between neighbouring control points.
+    """(n_edges, rows·cols) scaled first differences between neighbouring control points
+    (read-only: one shared array per layout).
 
     Edge (p, q) along a direction with spacing h (normalised units), in a row/column that stands
     for a strip of width t across it (trapezoid rule), gets the row ``(f_q − f_p)/h · √(h·t/4)``,
     so the sum of squares is the mean of |∇f|² over the tissue's normalised square [−1, 1]² for a
     bilinear field (a smooth field costs the same at every resolution).
     """
-    rows, cols = int(rows), int(cols)
+    return _difference_matrix(int(rows), int(cols))
+
+
+@functools.lru_cache(maxsize=256)
+def _difference_matrix(rows: int, cols: int) -> np.ndarray:
+    """difference_matrix (memoised: a pure function of the layout; the array is read-only)."""
     n = rows * cols
     idx = np.arange(n).reshape(rows, cols)
     out = []
@@ -145,13 +165,24 @@ def difference_matrix(rows: int, cols: int) -> np.ndarray:
                 row = np.zeros(n)
                 row[idx[i, j]], row[idx[i + 1, j]] = -1.0, 1.0
                 out.append(row * np.sqrt(h * t / 4.0) / h)
-    return np.array(out) if out else np.zeros((0, n))
+    D = np.array(out) if out else np.zeros((0, n))
+    D.setflags(write=False)
+    return D
 
 
 def mean_weights(rows: int, cols: int) -> np.ndarray:
     """(rows·cols,) weights (sum 1) of the control values in the field's mean over the tissue
-    (trapezoid rule: the integral of the bilinear field over [−1, 1]², / 4)."""
-    return np.outer(_tributary(rows), _tributary(cols)).ravel() / 4.0
+    (trapezoid rule: the integral of the bilinear field over [−1, 1]², / 4; read-only: one shared
+    array per layout)."""
+    return _mean_weights(int(rows), int(cols))
+
+
+@functools.lru_cache(maxsize=256)
+def _mean_weights(rows: int, cols: int) -> np.ndarray:
+    """mean_weights (memoised: a pure function of the layout; the array is read-only)."""
+    w = np.outer(_tributary(rows), _tributary(cols)).ravel() / 4.0
+    w.setflags(write=False)
+    return w
 __all__ = [
     "MAX_ROWS", "MAX_COLS", "field_key", "parse_field_key", "layout_keys", "control_coords",
     "interpolation_matrix", "layout_values", "nesting_matrix", "nests", "difference_matrix", "mean_weights",

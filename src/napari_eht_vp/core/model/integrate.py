@@ -87,13 +87,29 @@ def _hill_peak(a: float, n: float, b: float, m: float) -> float:
     return float(max(-res.fun, f[k]))
 
 
+def _finite_positive_power(x, p) -> bool:
+    """True when x**p (floats) is finite and > 0."""
+    try:
+        return 0.0 < float(x) ** float(p) < np.inf
+    except (OverflowError, ZeroDivisionError, ValueError):
+        return False
+
+
 def _hill_tension_at(tw: HillTwitch, shifted_t: np.ndarray, t_end: float) -> np.ndarray:
     """HillTwitch.tension_kPa at delay-shifted times (same formula, exact and cached peak);
     beats are those up to ``t_end`` (the latest unshifted time)."""
     norm = _hill_peak(float(tw.rise_s), float(tw.rise_hill), float(tw.decay_s), float(tw.decay_hill))
     out = np.zeros(shifted_t.shape)
+    # a beat adds exactly 0 to the rows (times) whose every shifted time is at or before its
+    # activation (the shape is 0 at s ≤ 0 when a^n and b^m are finite and > 0): with the rows'
+    # latest shifted times non-decreasing, only the rows after the activation are evaluated
+    latest = shifted_t.max(axis=1) if shifted_t.ndim == 2 and shifted_t.shape[1] else None
+    if (latest is None or not np.all(np.isfinite(latest)) or np.any(np.diff(latest) < 0)
+            or not (_finite_positive_power(tw.rise_s, tw.rise_hill) and _finite_positive_power(tw.decay_s, tw.decay_hill))):
+        latest = None
     for t0 in tw.activation_times(t_end):
-        out += hill_shape(shifted_t - t0, tw.rise_s, tw.rise_hill, tw.decay_s, tw.decay_hill)
+        k = 0 if latest is None else int(np.searchsorted(latest, t0, side="right"))
+        out[k:] += hill_shape(shifted_t[k:] - t0, tw.rise_s, tw.rise_hill, tw.decay_s, tw.decay_hill)
     return tw.peak_kPa * out / norm
 
 
@@ -505,7 +521,9 @@ def linearised_runs(network: Network, states: dict, variants: list, exact: bool 
         tens = _tension_kPa(p0.twitch, steps, setup0.delay_s) * 1e-3
     act0 = np.zeros((steps.size, E))
     act0[:, mech0.active_idx] = states["act"]
-    dact = np.zeros((steps.size, E, max(n_gen, 1)))
+    # the timing variants' tension changes, one contiguous (S, E) block per variant (written and
+    # gathered as the kernel's (S, E, G) array without strided passes over the whole)
+    dact_g = np.empty((max(n_gen, 1), steps.size, E))
     gen = np.full(P, -1, np.int64)
     darea = np.zeros((E, P))
     dEA = np.empty((E, P))
@@ -522,7 +540,7 @@ def linearised_runs(network: Network, states: dict, variants: list, exact: bool 
             if mech.active_idx.size:
                 act[:, mech.active_idx] = (_tension_kPa(params.twitch, steps, mech.delay_s) * 1e-3
                                            * mech.active_area[None, :])
-            dact[:, :, g] = act - act0
+            np.subtract(act, act0, out=dact_g[g])
             gen[q] = g
             g += 1
         dEA[:, q] = mech.EA - mech0.EA
@@ -531,7 +549,7 @@ def linearised_runs(network: Network, states: dict, variants: list, exact: bool 
         dgamma[:, q] = mech.gamma - mech0.gamma
         dkpil[:, q] = mech.k_pillar - mech0.k_pillar
     T = states["U_out"].shape[0]
-    dU = np.zeros((T, M, 2, P))
+    parts: dict = {}  # first column of a kernel call -> its (T, M, 2, columns) response
     col_ok = np.ones(P, bool)
     n_iter: list = []
 
@@ -544,12 +562,16 @@ def linearised_runs(network: Network, states: dict, variants: list, exact: bool 
         ok_part = np.ones(g.size, bool)
         stats = np.zeros(1, np.int64)
         c = np.ascontiguousarray
+        if used:  # (S, E, len(used)), C order
+            dact = np.take(np.moveaxis(dact_g, 0, -1), used, axis=2)
+        else:  # not read (no column has a timing change): a placeholder of the same type as ever
+            dact = np.zeros((steps.size, E, max(n_gen, 1)))[:, :, :1]
         ok = tangent_run(steps, states["U_all"], *states["kargs"][1:], states["order"], states["dof0"], states["bw"],
                          states["is_out"], states["slot"], tens, c(darea[:, cols]),
-                         c(dact[:, :, used]) if used else dact[:, :, :1], np.where(g >= 0, remap[np.maximum(g, 0)], -1),
+                         dact, np.where(g >= 0, remap[np.maximum(g, 0)], -1),
                          c(dEA[:, cols]), c(beta_p[cols]), c(dc[:, cols]), c(dgamma[:, cols]), c(dkpil[:, cols]), part,
                          _XTOL_UM if exact else 0.0, _MAX_ITER, ok_part, stats)
-        dU[..., cols] = part
+        parts[cols.start] = part
         col_ok[cols] = ok_part
         n_iter.append(int(stats[0]))
         return ok
@@ -569,11 +591,13 @@ def linearised_runs(network: Network, states: dict, variants: list, exact: bool 
     t = states["t"]
     info = {"integrator": "implicit", "backend": "numba", "linearised": not exact, "from_tangent": True,
             "newton_iterations": sum(n_iter)}
+    starts = sorted(parts)
     for v, q in enumerate(keep):
         if q is None or not col_ok[q]:
             continue
         params, mech, area, _ = arrays[q]
-        U_out = states["U_out"] + dU[..., q]
+        first = starts[int(np.searchsorted(starts, q, side="right")) - 1]
+        U_out = states["U_out"] + parts[first][..., q - first]
         out[v] = _assemble(network, params, mech, t, U_out, states["V_out"], None, dict(info), False)
     return out
 
@@ -627,9 +651,13 @@ def _assemble(network, params, mech: Mechanics, t, U_out, V_out, act_out, info, 
     defl_l = pdisp[:, 0] @ axis
     defl_r = -(pdisp[:, 1] @ axis)
     kl, kr = mech.k_top
+    # rest positions + displacement + drift, the drift added along rows of 2N (y, x) values (the
+    # same sums; a broadcast over the (N, 2) axes runs an inner loop of 2 values per node)
+    positions = network.positions_um[None] + U_out[:, :N]
+    positions = (positions.reshape(T, 2 * N) + np.tile(drift, N)).reshape(T, N, 2)
     return SimResult(
         time_s=t.copy(),
-        positions_um=network.positions_um[None] + U_out[:, :N] + drift[:, None, :],
+        positions_um=positions,
         pillar_displacement_um=pdisp,
         deflection_left_um=defl_l, deflection_right_um=defl_r,
         force_left_uN=kl * defl_l, force_right_uN=kr * defl_r,
