@@ -130,3 +130,30 @@ def test_fit_model_gives_jacobian_points_equal_to_its_runs(strip):
         assert np.abs(p.disp_um - run.disp_um).max() < 1e-8
         assert np.abs(p.deflection_um - run.deflection_um).max() < 1e-8
         assert np.abs(p.force_uN - run.force_uN).max() < 1e-8
+
+
+def test_a_variant_does_not_depend_on_the_variants_beside_it(strip, monkeypatch):
+    """Every stepped point stops its Newton iterations at its own test (as its run would), so
+    its result is the same, bit for bit, alone, next to slowly converging variants, and however
+    the variants are split between threads (a fit's result does not depend on the machine's
+    core count or on what else shares the pass)."""
+    from napari_eht_vp.core.model import integrate
+
+    p0 = ModelParams(twitch=TWITCH, max_dt_s=0.01, effects={"strain_stiffening": {"beta": 3.0}})
+    small = p0.replace(E_kPa=p0.E_kPa * 1.0001)
+    others = [p0.replace(E_kPa=p0.E_kPa * 1.05),  # a large step: more iterations per step
+              p0.replace(effects={"strain_stiffening": {"beta": 3.3}}),
+              p0.replace(gamma_uN_s_per_um=p0.gamma_uN_s_per_um * 1.05)]
+    states: dict = {}
+    simulate(strip, p0, T_S, element_forces=False, _states=states)
+    alone = linearised_runs(strip, states, [small])[0]
+    monkeypatch.setattr(integrate, "_tangent_threads", lambda: 2)
+    monkeypatch.setattr(integrate, "_MIN_VARIANTS_PER_THREAD", 1)
+    together = linearised_runs(strip, states, others + [small])
+    split = linearised_runs(strip, states, [others[0], small, others[1], others[2]])
+    assert alone is not None and all(r is not None for r in together + split)
+    np.testing.assert_array_equal(together[3].positions_um, alone.positions_um)
+    np.testing.assert_array_equal(split[1].positions_um, alone.positions_um)
+    np.testing.assert_array_equal(split[0].positions_um, together[0].positions_um)
+    run = simulate(strip, small, T_S, element_forces=False)
+    assert np.abs(alone.positions_um - run.positions_um).max() < 1e-8

@@ -123,20 +123,16 @@ def effect_free_params(problem: FitProblem, values: dict, effect: str) -> list[F
     return [FreeParam.from_resolved(r) for r in resolve_effect(effect, problem.context(values))]
 
 
-def signature(problem: FitProblem, fit: FitResult, effect: str) -> tuple[np.ndarray, list[FreeParam]]:
-    """(n, d) weighted-residual signature J_q of ``effect`` at the fit, and its parameters.
-
-    The columns are derivatives with respect to the *transformed* parameters.
-    """
+def _signature_plan(problem: FitProblem, fit: FitResult, effect: str):
+    """The stepped points of ``effect``'s signature at ``fit``: (objective, θ at the null,
+    parameters, [(column, [(θ, coefficient)], denominator)], the points' values)."""
     params = effect_free_params(problem, fit.values, effect)
     values = dict(fit.values)
     for p in params:
         values[p.key] = p.null
     obj = Objective(problem, params, values, exclude_penalties=(effect,))
     x0 = np.asarray([p.to_theta(p.null) for p in params], float)
-    r0 = obj.fun(x0)
-    J = np.empty((r0.size, len(params)))
-    plan = []  # (column, [(θ, coefficient)], denominator)
+    plan = []
     for j, p in enumerate(params):
         h = p.step
         lo, hi = p.theta_bounds
@@ -154,16 +150,43 @@ def signature(problem: FitProblem, fit: FitResult, effect: str) -> tuple[np.ndar
             xp[j] += h
             xm[j] -= h
             plan.append((j, [(xp, 1.0), (xm, -1.0)], 2 * h))
-    points = [x for _, pts, _ in plan for x, _ in pts]
-    vals = [obj.values(x) for x in points]
-    preds = problem.predict_near(obj.values(x0), vals)  # one sensitivity pass along the null's run
+    vals = [obj.values(x) for _, pts, _ in plan for x, _ in pts]
+    return obj, x0, params, plan, vals
+
+
+def _signature_from(obj, x0, plan, vals, preds) -> np.ndarray:
+    r0 = obj.fun(x0)
+    J = np.empty((r0.size, len(plan)))
     res = iter([obj.residual(v, pred) for v, pred in zip(vals, preds)])
     for j, pts, den in plan:
         if len(pts) == 1:
             J[:, j] = (next(res) - r0) / den
         else:
             J[:, j] = (next(res) - next(res)) / den
-    return J, params
+    return J
+
+
+def signature(problem: FitProblem, fit: FitResult, effect: str) -> tuple[np.ndarray, list[FreeParam]]:
+    """(n, d) weighted-residual signature J_q of ``effect`` at the fit, and its parameters.
+
+    The columns are derivatives with respect to the *transformed* parameters (forward
+    differences for one-sided parameters, central otherwise).
+    """
+    return signatures(problem, fit, [effect])[effect]
+
+
+def signatures(problem: FitProblem, fit: FitResult, effects: list[str]) -> dict:
+    """:func:`signature` of several effects: all their stepped points from one pass of forward
+    sensitivities along the fit's run (each point its own run to the integrator's tolerance,
+    so a signature does not depend on the others computed with it). {effect: (J_q, params)}."""
+    plans = {e: _signature_plan(problem, fit, e) for e in effects}
+    points = [v for e in effects for v in plans[e][4]]
+    preds = iter(problem.predict_near(dict(fit.values), points)) if points else iter(())
+    out = {}
+    for e in effects:
+        obj, x0, params, plan, vals = plans[e]
+        out[e] = (_signature_from(obj, x0, plan, vals, [next(preds) for _ in vals]), params)
+    return out
 
 
 def _basis(J: np.ndarray, rtol: float = 1e-9) -> np.ndarray:
@@ -185,13 +208,18 @@ def score_candidates(problem: FitProblem, fit: FitResult, candidates: list[str],
     rr = float(r @ r)
     kappa = problem.noise.inflation
     out = []
+    why_not = {}
     for name in candidates:
         spec = FIT_EFFECTS.get(name)
-        why = spec.prepare(problem, fit) if spec is not None and spec.prepare is not None else None
+        why_not[name] = spec.prepare(problem, fit) if spec is not None and spec.prepare is not None else None
+    sigs = signatures(problem, fit, [c for c in candidates if not why_not[c]])
+    for name in candidates:
+        spec = FIT_EFFECTS.get(name)
+        why = why_not[name]
         if why:  # the effect says it is not a candidate on these data (e.g. spatial CV)
             out.append(CandidateScore(name, [], 0.0, 0, 0.0, 0.0, 0.0, False, {}, why))
             continue
-        Jq, params = signature(problem, fit, name)
+        Jq, params = sigs[name]
         Jq = Jq[:n]
         Jt = Jq - U @ (U.T @ Jq)
         norms = np.sum(Jq**2, axis=0)
@@ -665,6 +693,6 @@ def default_candidates(exclude=()) -> list[str]:
 
 
 __all__ = [
-    "DiagnoseOptions", "CandidateScore", "RefitOutcome", "signature", "score_candidates", "refit_with",
+    "DiagnoseOptions", "CandidateScore", "RefitOutcome", "signature", "signatures", "score_candidates", "refit_with",
     "joint_linear", "joint_gate", "better_than", "bic_delta", "default_candidates",
 ]

@@ -155,10 +155,11 @@ class FieldFit:
         h = self.step_for(problem.context(base))
         r0 = problem.weighted_residual(problem.predict(base))
         J = np.empty((r0.size, len(keys)))
-        for j, k in enumerate(keys):  # one-sided: the response is close to linear in a control value
-            v = dict(base)
-            v[k] = self.null + h
-            J[:, j] = (problem.weighted_residual(problem.predict(v)) - r0) / h
+        # one-sided: the response is close to linear in a control value; the stepped points from
+        # one pass of forward sensitivities along the fit's run (each its own run to tolerance)
+        stepped = [{**base, k: self.null + h} for k in keys]
+        for j, pred in enumerate(problem.predict_near(base, stepped)):
+            J[:, j] = (problem.weighted_residual(pred) - r0) / h
         # what the fit's free parameters can already do (data rows of its Jacobian)
         B = fit.jac[: r0.size]
         if B.size:

@@ -13,7 +13,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import threading
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
+
 import numpy as np
 
 from ..rundir import RunData
@@ -122,6 +126,94 @@ def _choose(problem, passing: list, z_tie: float = Z_PAIRED):
     return passing[min(pool, key=lambda i: (n_params(passing[i]), chi2[i]))]
 
 
+class _StepRefits:
+    """The refits of one loop step, each computed once, on up to ``workers`` threads.
+
+    The step's logic asks for refits in its own order (:meth:`get` waits for one); the refits it
+    will certainly need are handed in ahead (:meth:`ahead`), and :meth:`after` queues a refit as
+    soon as the one it depends on is done, so that independent refits run side by side (the
+    network model's kernels release the GIL). A refit depends only on the step's model and the
+    effects refitted, never on the other refits, so the decisions are the ones the step makes
+    refitting one after another. Leaving the ``with`` block waits for (or cancels) what is left.
+    """
+
+    def __init__(self, problem, current, dopt, fopt, E_ref, workers: int):
+        self._args = (problem, current, dopt, fopt, E_ref)
+        self._ex = ThreadPoolExecutor(max_workers=workers) if workers > 1 else None
+        self._jobs: dict[tuple, Future] = {}
+        self._lock = threading.Lock()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if self._ex is not None:
+            self._ex.shutdown(wait=True, cancel_futures=True)
+
+    def _run(self, scores, linear_values):
+        problem, current, dopt, fopt, E_ref = self._args
+        score = scores[0] if len(scores) == 1 else scores
+        return refit_with(problem, current, score, dopt, linear_values=linear_values, fit_options=fopt, E_hold=E_ref)
+
+    def _job(self, scores, linear_values=None, queue=True) -> Future:
+        key = tuple(s.effect for s in scores)
+        with self._lock:
+            job = self._jobs.get(key)
+            if job is None:
+                if self._ex is not None and queue:
+                    job = self._ex.submit(self._run, scores, linear_values)
+                else:  # computed by the thread that asks for it
+                    job = Future()
+                    job.pending = (scores, linear_values)
+                self._jobs[key] = job
+        return job
+
+    def ahead(self, scores, linear_values=None) -> None:
+        """Queue the refit with ``scores`` (one score or a pair), which the step will ask for."""
+        self._job(list(scores), linear_values)
+
+    def after(self, scores, then) -> None:
+        """When the refit with ``scores`` is done, queue the refits ``then(outcome)`` returns
+        (lists of scores)."""
+        if self._ex is None:
+            return
+
+        def queue_next(job):
+            if job.cancelled() or job.exception() is not None:
+                return
+            for nxt in then(job.result()) or ():
+                try:
+                    self._job(list(nxt))
+                except RuntimeError:  # the step is over (the pool shut down)
+                    return
+
+        self._job(list(scores)).add_done_callback(queue_next)
+
+    def get(self, scores, linear_values=None):
+        """The refit with ``scores`` (one score or a pair): waits for it, or computes it here."""
+        job = self._job(list(scores), linear_values, queue=False)
+        pending = getattr(job, "pending", None)
+        if pending is not None and not job.done():
+            job.pending = None
+            try:
+                job.set_result(self._run(*pending))
+            except BaseException as exc:
+                job.set_exception(exc)
+        return job.result()
+
+
+def _refit_workers(problem) -> int:
+    """Threads for the refits of a step: ``problem.workers``, else one more than the usable
+    cores (a refit's Python parts hold the GIL; the extra thread keeps the cores busy)."""
+    if problem.workers is not None:
+        return max(1, int(problem.workers))
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not on Linux
+        cores = os.cpu_count() or 1
+    return max(1, cores) + 1
+
+
 def _E_reference(fit: FitResult, fopt: FitOptions, what: str) -> tuple | None:
     """(E kPa, where it comes from) when ``fit`` determined E (free, inside its range, σ within
     ``max_E_sigma``): where a later refit that cannot determine E holds it (unless the user gave
@@ -130,6 +222,81 @@ def _E_reference(fit: FitResult, fopt: FitOptions, what: str) -> tuple | None:
         return None
     E, sE = float(fit.values["E_kPa"]), float(fit.sigma.get("E_kPa", math.nan))
     return E, f"where {what} determined it ({E:.3g} ± {sE:.2g} kPa)"
+
+
+def _step_refits(problem, current, pool: _StepRefits, eligible, deferred, room, dopt, say):
+    """A step's refits (see :func:`run_loop`): the best ``n_refit`` candidates alone, pairs of the
+    best ``n_joint`` that the joint gate passes, a pair member alone where an accepted pair must
+    earn it, and a deferred field when its linear counterpart is not accepted. Refits the step
+    will need are queued on ``pool`` first; the decisions are taken in this order."""
+    singles_first = eligible[: dopt.n_refit]
+    for s in singles_first:
+        pool.ahead([s])
+    for s in deferred:  # the linear counterpart first; its field once it is known not accepted
+        lin = next(x for x in eligible if x.effect == FIT_EFFECTS[s.effect].refines)
+        pool.ahead([lin])
+        pool.after([lin], lambda r, s=s: [] if r.accepted else [[s]])
+    gates, passed = [], []
+    if room >= 2:
+        pool_j = eligible[: dopt.n_joint]
+        for a in range(len(pool_j)):
+            for b in range(a + 1, len(pool_j)):
+                pair = [pool_j[a], pool_j[b]]
+                ok, lin, why = joint_gate(problem, current, pair, dopt)
+                gates.append({"effects": [x.effect for x in pair], "refitted": ok, "why": why})
+                if ok:
+                    passed.append((pair, lin))
+                    pool.ahead(pair, lin)
+                    # an accepted pair is first compared with its second member alone
+                    pool.after(pair, lambda r, pair=pair: [[pair[1]]] if r.accepted else [])
+    refits = []
+    for s in singles_first:
+        say(f"refitting with {s.effect}")
+        refits.append(pool.get([s]))
+    singles = {r.effect: r for r in refits}
+    joint = []
+    for pair, lin in passed:
+        say(f"refitting with {pair[0].effect} + {pair[1].effect} jointly")
+        joint.append(pool.get(pair, lin))
+    for r in joint:  # a joint refit must earn each of its effects against the other alone
+        if not r.accepted:
+            continue
+        for name in r.effects:
+            other = [e for e in r.effects if e != name]
+            if other[0] not in singles:
+                sc = next(x for x in eligible if x.effect == other[0])
+                say(f"refitting with {sc.effect}")
+                singles[sc.effect] = pool.get([sc])
+                refits.append(singles[sc.effect])
+            ok, why = better_than(problem, r, singles[other[0]], dopt)
+            if not ok:
+                r.accepted = False
+                r.reason = f"{name} does not earn its place: {why}"
+                break
+        # and against the best accepted single effect outside the pair: two effects that
+        # together do as well as one other (a lever + an anchor for a softer pillar) do not
+        # earn the second one
+        rivals = [x for x in refits if x.accepted and len(x.effects) == 1 and x.effect not in r.effects]
+        if r.accepted and rivals:
+            rival = min(rivals, key=lambda x: heldout_chi2(problem, x.fit) if problem.heldout.any() else x.delta_bic)
+            ok, why = better_than(problem, r, rival, dopt)
+            if not ok:
+                r.accepted = False
+                r.reason = f"two effects do not earn their place against one: {why}"
+    refits += joint
+    for s in deferred:
+        lin = FIT_EFFECTS[s.effect].refines
+        lr = singles.get(lin)
+        if lr is None:  # the cheap candidate first, even when it ranked below n_refit
+            say(f"refitting with {lin} (before {s.effect}, which refines it)")
+            lr = singles[lin] = pool.get([next(x for x in eligible if x.effect == lin)])
+            refits.append(lr)
+        if lr.accepted:
+            s.note = (s.note + "; " if s.note else "") + f"refines {lin}: refitted once {lin} is in the model"
+            continue
+        say(f"refitting with {s.effect} ({lin} alone was not accepted)")
+        refits.append(pool.get([s]))
+    return refits, gates
 
 
 @on_one_blas_thread  # the candidates' and fields' SVDs on tall thin matrices
@@ -190,62 +357,8 @@ def run_loop(run: RunData | None = None, fit_options: FitOptions | None = None, 
         deferred = [s for s in eligible if getattr(FIT_EFFECTS.get(s.effect), "refines", None) in names]
         eligible = [s for s in eligible if s not in deferred]
         room = dopt.max_effects - len(added)
-        refits = []
-        for s in eligible[: dopt.n_refit]:
-            say(f"refitting with {s.effect}")
-            refits.append(refit_with(problem, current, s, dopt, fit_options=fopt, E_hold=E_ref))
-        singles = {r.effect: r for r in refits}
-        joint, gates = [], []
-        if room >= 2:
-            pool_j = eligible[: dopt.n_joint]
-            for a in range(len(pool_j)):
-                for b in range(a + 1, len(pool_j)):
-                    pair = [pool_j[a], pool_j[b]]
-                    ok, lin, why = joint_gate(problem, current, pair, dopt)
-                    gates.append({"effects": [x.effect for x in pair], "refitted": ok, "why": why})
-                    if ok:
-                        say(f"refitting with {pair[0].effect} + {pair[1].effect} jointly")
-                        joint.append(refit_with(problem, current, pair, dopt, linear_values=lin, fit_options=fopt,
-                                                E_hold=E_ref))
-        for r in joint:  # a joint refit must earn each of its effects against the other alone
-            if not r.accepted:
-                continue
-            for name in r.effects:
-                other = [e for e in r.effects if e != name]
-                if other[0] not in singles:
-                    sc = next(x for x in eligible if x.effect == other[0])
-                    say(f"refitting with {sc.effect}")
-                    singles[sc.effect] = refit_with(problem, current, sc, dopt, fit_options=fopt, E_hold=E_ref)
-                    refits.append(singles[sc.effect])
-                ok, why = better_than(problem, r, singles[other[0]], dopt)
-                if not ok:
-                    r.accepted = False
-                    r.reason = f"{name} does not earn its place: {why}"
-                    break
-            # and against the best accepted single effect outside the pair: two effects that
-            # together do as well as one other (a lever + an anchor for a softer pillar) do not
-            # earn the second one
-            rivals = [x for x in refits if x.accepted and len(x.effects) == 1 and x.effect not in r.effects]
-            if r.accepted and rivals:
-                rival = min(rivals, key=lambda x: heldout_chi2(problem, x.fit) if problem.heldout.any() else x.delta_bic)
-                ok, why = better_than(problem, r, rival, dopt)
-                if not ok:
-                    r.accepted = False
-                    r.reason = f"two effects do not earn their place against one: {why}"
-        refits += joint
-        for s in deferred:
-            lin = FIT_EFFECTS[s.effect].refines
-            lr = singles.get(lin)
-            if lr is None:  # the cheap candidate first, even when it ranked below n_refit
-                say(f"refitting with {lin} (before {s.effect}, which refines it)")
-                lr = singles[lin] = refit_with(problem, current, next(x for x in eligible if x.effect == lin), dopt,
-                                                 fit_options=fopt, E_hold=E_ref)
-                refits.append(lr)
-            if lr.accepted:
-                s.note = (s.note + "; " if s.note else "") + f"refines {lin}: refitted once {lin} is in the model"
-                continue
-            say(f"refitting with {s.effect} ({lin} alone was not accepted)")
-            refits.append(refit_with(problem, current, s, dopt, fit_options=fopt, E_hold=E_ref))
+        with _StepRefits(problem, current, dopt, fopt, E_ref, _refit_workers(problem)) as jobs:
+            refits, gates = _step_refits(problem, current, jobs, eligible, deferred, room, dopt, say)
         for r in refits:
             if r.absorbed_um is None or not r.absorbed_um > 0:  # it did not even help
                 continue

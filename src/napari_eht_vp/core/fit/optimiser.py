@@ -215,7 +215,7 @@ def least_squares_fit(problem: FitProblem, free: Sequence[FreeParam], start: dic
 
 def _least_squares_fit(problem, free, start, max_nfev, ftol, xtol) -> FitResult:
     t0 = time.perf_counter()
-    calls0 = problem.n_calls
+    calls0 = problem.calls_here()
     obj = Objective(problem, free, start)
     x0 = np.asarray([p.to_theta(start[p.key]) for p in obj.free], float)
     if obj.free:
@@ -231,7 +231,7 @@ def _least_squares_fit(problem, free, start, max_nfev, ftol, xtol) -> FitResult:
         x, message = x0, "nothing to fit"
         r = obj.fun(x)
         J = np.zeros((r.size, 0))
-    return _finish(problem, obj, x, r, J, message, problem.n_calls - calls0, time.perf_counter() - t0)
+    return _finish(problem, obj, x, r, J, message, problem.calls_here() - calls0, time.perf_counter() - t0)
 
 
 def evaluate(problem: FitProblem, values: dict, free: Sequence[FreeParam] = (), with_jac: bool = True) -> FitResult:

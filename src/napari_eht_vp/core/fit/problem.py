@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import threading
 from typing import Callable, Protocol
 
 import numpy as np
@@ -520,8 +521,10 @@ class FitProblem:
     (1 = pure noise weighting; see :class:`~.options.FitOptions` ``force_weight``).
     ``penalties``: prior/regularisation residuals (:meth:`penalty_residual`). ``train_nodes``:
     bool (N,) nodes whose displacements enter the training residual (None = all; see
-    :meth:`with_heldout_nodes`). ``workers``: threads for the Jacobian's simulations (None = the
-    machine's cores).
+    :meth:`with_heldout_nodes`). ``workers``: threads for the Jacobian's simulations and for the
+    refits of a loop step (None = the machine's cores). ``n_calls`` counts the model calls of all
+    threads; :meth:`calls_here` those of the calling thread (a fit's own count while other fits
+    run beside it).
     ``effect_config``: per-recording configuration of effects chosen by ``FitEffect.prepare``
     (e.g. a field's layout; passed to the effect through :meth:`context`).
     ``evidence`` holds independent measurements of the run that effects are checked against
@@ -547,8 +550,18 @@ class FitProblem:
     effect_config: dict = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
-        self._cache_key = None
-        self._cache_val = None
+        self._local = threading.local()  # per thread: the last prediction, the thread's call count
+        self._count_lock = threading.Lock()
+
+    def _count(self, n: int = 1) -> None:
+        with self._count_lock:
+            self.n_calls += n
+        self._local.calls = getattr(self._local, "calls", 0) + n
+
+    def calls_here(self) -> int:
+        """Model calls made so far by the calling thread (a difference of two readings is the
+        count of the work between them, whatever other threads ran meanwhile)."""
+        return getattr(self._local, "calls", 0)
 
     @classmethod
     def from_measured(cls, m: Measured, model, heldout: str | float = "auto",
@@ -617,14 +630,15 @@ class FitProblem:
 
     # ---------------------------------------------------------------------------------
     def predict(self, values: dict) -> Prediction:
-        """Run the forward model (cached for the last call)."""
+        """Run the forward model (cached for the calling thread's last call)."""
         full = {**self.fixed, **values}
         key = tuple(sorted((k, float(v)) for k, v in full.items() if np.isscalar(v)))
-        if key == self._cache_key:
-            return self._cache_val
-        self.n_calls += 1
+        last = getattr(self._local, "last", None)
+        if last is not None and last[0] == key:
+            return last[1]
+        self._count()
         pred = self.model(full)
-        self._cache_key, self._cache_val = key, pred
+        self._local.last = (key, pred)
         return pred
 
     def predict_many(self, values_list: list) -> list:
@@ -632,7 +646,7 @@ class FitProblem:
         threads (the network model's kernels release the GIL); the one-entry cache of
         :meth:`predict` is left alone."""
         fulls = [{**self.fixed, **v} for v in values_list]
-        self.n_calls += len(fulls)
+        self._count(len(fulls))
         n = len(fulls) if self.workers is None else int(self.workers)
         n = max(1, min(n, len(fulls), os.cpu_count() or 1))
         if n <= 1:
@@ -651,7 +665,7 @@ class FitProblem:
         preds = [None] * len(values_list)
         fn = getattr(self.model, "predict_linearised", None)
         if fn is not None and values_list:
-            self.n_calls += 1
+            self._count()
             preds = list(fn({**self.fixed, **values}, [{**self.fixed, **v} for v in values_list]))
         missing = [j for j, p in enumerate(preds) if p is None]
         if missing:

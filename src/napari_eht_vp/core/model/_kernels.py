@@ -391,7 +391,8 @@ def tangent_run(steps, U_all, act, active_idx, d0, ei, ej, L0, EA, beta, c, gamm
     response is the start of Newton iterations on each variant's own nonlinear step equations
     (its own history, the same tolerance test as :func:`implicit_run`: max|ΔU| ≤ xtol·(1 +
     max|U|)), with the shared factorisation as the Newton matrix; the variants then are the
-    runs a simulation of each would give, to its Newton tolerance. ``xtol`` ≤ 0: first order.
+    runs a simulation of each would give, to its Newton tolerance. Each variant stops when its
+    own test passes, so its result does not depend on which variants share the call. ``xtol`` ≤ 0: first order.
     ``stats`` (1,) counts the Newton iterations. A variant whose iterations do not converge
     within ``max_iter`` at some step is marked False
     in ``col_ok`` (P,) and dropped (the caller simulates it). Returns False when the tangent
@@ -422,7 +423,8 @@ def tangent_run(steps, U_all, act, active_idx, d0, ei, ej, L0, EA, beta, c, gamm
     dUp = np.zeros((n, P))
     df = np.zeros(P)
     q = np.zeros(P)
-    Rv = np.zeros((n, P))
+    Ra = np.zeros((n, P))  # the live variants' Newton residuals / steps (compacted)
+    live = np.zeros(P, np.int64)
     ndp = np.zeros(P)
     nup = np.zeros(P)
     # the variants' own arrays (Newton iterations of the exact mode)
@@ -613,25 +615,36 @@ def tangent_run(steps, U_all, act, active_idx, d0, ei, ej, L0, EA, beta, c, gamm
                     base = Unew[m, k] - Z[m, k]
                     for p in range(P):
                         Y[r, p] = base - dZ[r, p]
-            done = False
+            # each variant iterates until its own test passes, as its run would (the others do not
+            # change it: a variant's result does not depend on which variants share the call)
+            Pa = 0
+            for p in range(P):
+                if col_ok[p]:
+                    live[Pa] = p
+                    Pa += 1
             for it in range(max_iter):
+                if Pa == 0:
+                    break
                 for r in range(n):
-                    for p in range(P):
+                    for jv in range(Pa):
+                        p = live[jv]
                         # −R = F − Γ'·V' with V' = (Y + X)/(h·c); F accumulated below
-                        Rv[r, p] = -gamv[r, p] * (Y[r, p] + X[r, p]) / hc
+                        Ra[r, jv] = -gamv[r, p] * (Y[r, p] + X[r, p]) / hc
                 for side in range(2):
                     for k in range(2):
                         r = dof0[N + side] + k
                         um = Unew[N + side, k]
-                        for p in range(P):
-                            Rv[r, p] -= kpv[side, p] * (um + X[r, p])
+                        for jv in range(Pa):
+                            p = live[jv]
+                            Ra[r, jv] -= kpv[side, p] * (um + X[r, p])
                 for e in range(E):
                     ri = dof0[ei[e]]
                     rj = dof0[ej[e]]
                     cy = d0[e, 0] + Unew[ej[e], 0] - Unew[ei[e], 0]
                     cx = d0[e, 1] + Unew[ej[e], 1] - Unew[ei[e], 1]
                     il0 = 1.0 / L0[e]
-                    for p in range(P):
+                    for jv in range(Pa):
+                        p = live[jv]
                         dy = cy + X[rj, p] - X[ri, p]
                         dx = cx + X[rj + 1, p] - X[ri + 1, p]
                         Le = np.sqrt(dy * dy + dx * dx)
@@ -647,33 +660,33 @@ def tangent_run(steps, U_all, act, active_idx, d0, ei, ej, L0, EA, beta, c, gamm
                             f += cv[e, p] * (dy * vy + dx * vx) * inv / hc
                         fy = f * dy * inv
                         fx = f * dx * inv
-                        Rv[ri, p] += fy
-                        Rv[ri + 1, p] += fx
-                        Rv[rj, p] -= fy
-                        Rv[rj + 1, p] -= fx
-                _solve_band_multi(Bm, b, Rv)
+                        Ra[ri, jv] += fy
+                        Ra[ri + 1, jv] += fx
+                        Ra[rj, jv] -= fy
+                        Ra[rj + 1, jv] -= fx
+                _solve_band_multi(Bm, b, Ra[:, :Pa])
                 stats[0] += 1
-                for p in range(P):
-                    ndp[p] = 0.0
-                    nup[p] = 0.0
+                for jv in range(Pa):
+                    ndp[jv] = 0.0
+                    nup[jv] = 0.0
                 for m in range(M):
                     for k in range(2):
                         r = dof0[m] + k
                         um = Unew[m, k]
-                        for p in range(P):
-                            X[r, p] += Rv[r, p]
-                            ndp[p] = max(ndp[p], abs(Rv[r, p]))
-                            nup[p] = max(nup[p], abs(um + X[r, p]))
-                done = True
-                for p in range(P):
-                    if col_ok[p] and not (ndp[p] <= xtol * (1.0 + nup[p])):
-                        done = False
-                if done:
-                    break
-            if not done:  # drop the variants that did not converge (their values stay finite: 0)
-                for p in range(P):
-                    if col_ok[p] and not (ndp[p] <= xtol * (1.0 + nup[p])):
-                        col_ok[p] = False
+                        for jv in range(Pa):
+                            p = live[jv]
+                            X[r, p] += Ra[r, jv]
+                            ndp[jv] = max(ndp[jv], abs(Ra[r, jv]))
+                            nup[jv] = max(nup[jv], abs(um + X[r, p]))
+                Pn = 0  # the variants whose test has not passed yet: compacted to the front
+                for jv in range(Pa):
+                    if not (ndp[jv] <= xtol * (1.0 + nup[jv])):
+                        live[Pn] = live[jv]
+                        Pn += 1
+                Pa = Pn
+            if Pa > 0:  # drop the variants that did not converge (their values stay finite: 0)
+                for jv in range(Pa):
+                    col_ok[live[jv]] = False
                 for p in range(P):
                     if not col_ok[p]:
                         for r in range(n):
