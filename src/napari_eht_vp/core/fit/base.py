@@ -9,6 +9,7 @@ stiffness) to a run folder or a ready problem.
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -299,10 +300,18 @@ def fit_base(run: RunData | FitProblem, options: FitOptions | None = None, *, mo
     g_ref = float(starts[1][1]["gamma_uN_s_per_um"]) if len(starts) > 1 else float(starts[0][1]["gamma_uN_s_per_um"])
     rows = []
     if len(starts) > 1:
+        def trial(start):  # independent of the other starts: run side by side
+            return least_squares_fit(problem, base_params_for(problem, start[1], opt, fit_E=False, gamma_ref=g_ref),
+                                     start[1], max_nfev=opt.start_nfev)
+
+        n = min(len(starts), problem.concurrency())
+        if n > 1:
+            with ThreadPoolExecutor(max_workers=n) as ex:
+                fits = list(ex.map(trial, starts))
+        else:
+            fits = [trial(st) for st in starts]
         trials = []
-        for name, v in starts:
-            free = base_params_for(problem, v, opt, fit_E=False, gamma_ref=g_ref)
-            f = least_squares_fit(problem, free, v, max_nfev=opt.start_nfev)
+        for (name, v), f in zip(starts, fits):
             trials.append((name, v, f))
             rows.append(_start_row(name, v, f, problem))
         won = int(np.argmin([f.chi2 for _, _, f in trials]))

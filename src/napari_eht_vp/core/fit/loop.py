@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -202,18 +201,6 @@ class _StepRefits:
         return job.result()
 
 
-def _refit_workers(problem) -> int:
-    """Threads for the refits of a step: ``problem.workers``, else one more than the usable
-    cores (a refit's Python parts hold the GIL; the extra thread keeps the cores busy)."""
-    if problem.workers is not None:
-        return max(1, int(problem.workers))
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not on Linux
-        cores = os.cpu_count() or 1
-    return max(1, cores) + 1
-
-
 def _E_reference(fit: FitResult, fopt: FitOptions, what: str) -> tuple | None:
     """(E kPa, where it comes from) when ``fit`` determined E (free, inside its range, σ within
     ``max_E_sigma``): where a later refit that cannot determine E holds it (unless the user gave
@@ -357,7 +344,7 @@ def run_loop(run: RunData | None = None, fit_options: FitOptions | None = None, 
         deferred = [s for s in eligible if getattr(FIT_EFFECTS.get(s.effect), "refines", None) in names]
         eligible = [s for s in eligible if s not in deferred]
         room = dopt.max_effects - len(added)
-        with _StepRefits(problem, current, dopt, fopt, E_ref, _refit_workers(problem)) as jobs:
+        with _StepRefits(problem, current, dopt, fopt, E_ref, problem.concurrency()) as jobs:
             refits, gates = _step_refits(problem, current, jobs, eligible, deferred, room, dopt, say)
         for r in refits:
             if r.absorbed_um is None or not r.absorbed_um > 0:  # it did not even help

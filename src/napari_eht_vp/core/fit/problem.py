@@ -558,6 +558,18 @@ class FitProblem:
             self.n_calls += n
         self._local.calls = getattr(self._local, "calls", 0) + n
 
+    def concurrency(self) -> int:
+        """Threads for independent fits run side by side (a loop step's refits, the base fit's
+        starts): ``workers``, else one more than the usable cores (a fit's Python parts hold
+        the GIL; the extra thread keeps the cores busy while one of them does)."""
+        if self.workers is not None:
+            return max(1, int(self.workers))
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except AttributeError:  # pragma: no cover - not on Linux
+            cores = os.cpu_count() or 1
+        return max(1, cores) + 1
+
     def calls_here(self) -> int:
         """Model calls made so far by the calling thread (a difference of two readings is the
         count of the work between them, whatever other threads ran meanwhile)."""
