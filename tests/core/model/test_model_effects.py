@@ -370,3 +370,47 @@ def test_active_ends_shorten_the_anchors_and_raise_the_force(small, base):
     assert gap(base, k0) > 0  # passive anchors are stretched by the tension
     assert gap(r, k1) < gap(base, k0) - 0.05
     assert r.force_uN[k1] > base.force_uN[k0] * 1.01
+
+
+def test_delayed_tension_equals_the_sum_over_beats_bit_for_bit():
+    """The integrator's per-element Hill tension (which skips the times before each activation)
+    is the plain sum of the twitch shape over the beats, to the last bit; NaNs of an extreme
+    twitch (a^n underflows) are kept."""
+    from napari_eht_vp.core.model.integrate import _hill_peak, _tension_kPa
+    from napari_eht_vp.core.twitch import hill_shape
+
+    def reference(tw, t, d):
+        s = t[:, None] - d[None, :] if np.any(d != d[0]) else (t - d[0])[:, None]
+        out = np.zeros(s.shape)
+        for t0 in tw.activation_times(float(t.max())):
+            out += hill_shape(s - t0, tw.rise_s, tw.rise_hill, tw.decay_s, tw.decay_hill)
+        out = tw.peak_kPa * out / _hill_peak(tw.rise_s, tw.rise_hill, tw.decay_s, tw.decay_hill)
+        return np.broadcast_to(out, (t.size, d.size))
+
+    rng = np.random.default_rng(3)
+    t = np.arange(400) * 0.005
+    for k in range(12):
+        tw = HillTwitch(peak_kPa=2.0, rate_hz=[0.0, 1.3, 2.5][k % 3], onset_s=rng.uniform(-0.3, 0.8),
+                        rise_s=rng.uniform(0.02, 0.1), decay_s=rng.uniform(0.15, 0.4), decay_hill=rng.uniform(2, 7))
+        d = rng.uniform(-0.2, 0.2, 40) if k % 2 else np.full(40, 0.05)
+        assert _tension_kPa(tw, t, d).tobytes() == np.ascontiguousarray(reference(tw, t, d)).tobytes()
+    tw = HillTwitch(rise_s=1e-4, rise_hill=100.0)
+    d = rng.uniform(0.0, 0.1, 5)
+    with np.errstate(invalid="ignore"):
+        got, want = _tension_kPa(tw, t, d), reference(tw, t, d)
+    assert np.isnan(want).any() and np.array_equal(got, want, equal_nan=True)
+
+
+def test_validation_follows_a_replaced_effect_spec(monkeypatch):
+    """Validation schemas are memoised per effect spec: a replaced spec's bounds apply at once."""
+    import dataclasses
+
+    from napari_eht_vp.core.model.effects import ParamSpec, validate_effects
+
+    assert validate_effects({"anisotropy": {"transverse_ratio": 5.0}}) == {"anisotropy": {"transverse_ratio": 5.0}}
+    narrow = dataclasses.replace(EFFECTS["anisotropy"], parameters={"transverse_ratio": ParamSpec(1.0, 0.5, 2.0)})
+    monkeypatch.setitem(EFFECTS, "anisotropy", narrow)
+    with pytest.raises(InputError, match="outside its range"):
+        validate_effects({"anisotropy": {"transverse_ratio": 5.0}})
+    with pytest.raises(InputError, match="unknown parameter"):
+        validate_effects({"contractility_field": {"m3x5_0_0": 1.0, "m3x5_3_0": 1.0}})
