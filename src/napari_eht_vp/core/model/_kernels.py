@@ -393,7 +393,7 @@ def tangent_run(steps, U_all, act, active_idx, d0, ei, ej, L0, EA, beta, c, gamm
     max|U|)), with the shared factorisation as the Newton matrix; the variants then are the
     runs a simulation of each would give, to its Newton tolerance. Each variant stops when its
     own test passes, so its result does not depend on which variants share the call. ``xtol`` ≤ 0: first order.
-    ``stats`` (1,) counts the Newton iterations. A variant whose iterations do not converge
+    ``stats`` (2,) counts the Newton iterations and the variants' iterations (their sum). A variant whose iterations do not converge
     within ``max_iter`` at some step is marked False
     in ``col_ok`` (P,) and dropped (the caller simulates it). Returns False when the tangent
     matrix is not positive definite (all variants then fall back to simulations).
@@ -425,6 +425,14 @@ def tangent_run(steps, U_all, act, active_idx, d0, ei, ej, L0, EA, beta, c, gamm
     q = np.zeros(P)
     Ra = np.zeros((n, P))  # the live variants' Newton residuals / steps (compacted)
     live = np.zeros(P, np.int64)
+    Xa = np.zeros((n, P))
+    Ya = np.zeros((n, P))
+    gama = np.zeros((n, P))
+    EAa = np.zeros((E, P))
+    acta = np.zeros((E, P))
+    cva = np.zeros((E, P))
+    kpa = np.zeros((2, P))
+    bta = np.zeros(P)
     ndp = np.zeros(P)
     nup = np.zeros(P)
     # the variants' own arrays (Newton iterations of the exact mode)
@@ -616,27 +624,44 @@ def tangent_run(steps, U_all, act, active_idx, d0, ei, ej, L0, EA, beta, c, gamm
                     for p in range(P):
                         Y[r, p] = base - dZ[r, p]
             # each variant iterates until its own test passes, as its run would (the others do not
-            # change it: a variant's result does not depend on which variants share the call)
+            # change it: a variant's result does not depend on which variants share the call); the
+            # variants still iterating are kept side by side in the ...a arrays (contiguous, the
+            # live ones first: vectorised loops), a converged one is written back to X
             Pa = 0
             for p in range(P):
                 if col_ok[p]:
                     live[Pa] = p
                     Pa += 1
+            for r in range(n):
+                for jv in range(Pa):
+                    p = live[jv]
+                    Xa[r, jv] = X[r, p]
+                    Ya[r, jv] = Y[r, p]
+                    gama[r, jv] = gamv[r, p]
+            for e in range(E):
+                for jv in range(Pa):
+                    p = live[jv]
+                    EAa[e, jv] = EAv[e, p]
+                    acta[e, jv] = actv[e, p]
+                    cva[e, jv] = cv[e, p]
+            for jv in range(Pa):
+                p = live[jv]
+                kpa[0, jv] = kpv[0, p]
+                kpa[1, jv] = kpv[1, p]
+                bta[jv] = beta_p[p]
             for it in range(max_iter):
                 if Pa == 0:
                     break
                 for r in range(n):
                     for jv in range(Pa):
-                        p = live[jv]
                         # −R = F − Γ'·V' with V' = (Y + X)/(h·c); F accumulated below
-                        Ra[r, jv] = -gamv[r, p] * (Y[r, p] + X[r, p]) / hc
+                        Ra[r, jv] = -gama[r, jv] * (Ya[r, jv] + Xa[r, jv]) / hc
                 for side in range(2):
                     for k in range(2):
                         r = dof0[N + side] + k
                         um = Unew[N + side, k]
                         for jv in range(Pa):
-                            p = live[jv]
-                            Ra[r, jv] -= kpv[side, p] * (um + X[r, p])
+                            Ra[r, jv] -= kpa[side, jv] * (um + Xa[r, jv])
                 for e in range(E):
                     ri = dof0[ei[e]]
                     rj = dof0[ej[e]]
@@ -644,20 +669,19 @@ def tangent_run(steps, U_all, act, active_idx, d0, ei, ej, L0, EA, beta, c, gamm
                     cx = d0[e, 1] + Unew[ej[e], 1] - Unew[ei[e], 1]
                     il0 = 1.0 / L0[e]
                     for jv in range(Pa):
-                        p = live[jv]
-                        dy = cy + X[rj, p] - X[ri, p]
-                        dx = cx + X[rj + 1, p] - X[ri + 1, p]
+                        dy = cy + Xa[rj, jv] - Xa[ri, jv]
+                        dx = cx + Xa[rj + 1, jv] - Xa[ri + 1, jv]
                         Le = np.sqrt(dy * dy + dx * dx)
                         inv = 1.0 / Le
                         eps = Le * il0 - 1.0
                         if linear:
-                            f = EAv[e, p] * eps + actv[e, p]
+                            f = EAa[e, jv] * eps + acta[e, jv]
                         else:
-                            f = EAv[e, p] * _g(eps, beta_p[p])[0] + actv[e, p]
+                            f = EAa[e, jv] * _g(eps, bta[jv])[0] + acta[e, jv]
                         if any_dc:
-                            vy = (Y[rj, p] + X[rj, p]) - (Y[ri, p] + X[ri, p])
-                            vx = (Y[rj + 1, p] + X[rj + 1, p]) - (Y[ri + 1, p] + X[ri + 1, p])
-                            f += cv[e, p] * (dy * vy + dx * vx) * inv / hc
+                            vy = (Ya[rj, jv] + Xa[rj, jv]) - (Ya[ri, jv] + Xa[ri, jv])
+                            vx = (Ya[rj + 1, jv] + Xa[rj + 1, jv]) - (Ya[ri + 1, jv] + Xa[ri + 1, jv])
+                            f += cva[e, jv] * (dy * vy + dx * vx) * inv / hc
                         fy = f * dy * inv
                         fx = f * dx * inv
                         Ra[ri, jv] += fy
@@ -666,6 +690,7 @@ def tangent_run(steps, U_all, act, active_idx, d0, ei, ej, L0, EA, beta, c, gamm
                         Ra[rj + 1, jv] -= fx
                 _solve_band_multi(Bm, b, Ra[:, :Pa])
                 stats[0] += 1
+                stats[1] += Pa
                 for jv in range(Pa):
                     ndp[jv] = 0.0
                     nup[jv] = 0.0
@@ -674,15 +699,30 @@ def tangent_run(steps, U_all, act, active_idx, d0, ei, ej, L0, EA, beta, c, gamm
                         r = dof0[m] + k
                         um = Unew[m, k]
                         for jv in range(Pa):
-                            p = live[jv]
-                            X[r, p] += Ra[r, jv]
+                            Xa[r, jv] += Ra[r, jv]
                             ndp[jv] = max(ndp[jv], abs(Ra[r, jv]))
-                            nup[jv] = max(nup[jv], abs(um + X[r, p]))
-                Pn = 0  # the variants whose test has not passed yet: compacted to the front
+                            nup[jv] = max(nup[jv], abs(um + Xa[r, jv]))
+                Pn = 0  # write the converged ones back; the others move to the front
                 for jv in range(Pa):
-                    if not (ndp[jv] <= xtol * (1.0 + nup[jv])):
-                        live[Pn] = live[jv]
-                        Pn += 1
+                    p = live[jv]
+                    if ndp[jv] <= xtol * (1.0 + nup[jv]):
+                        for r in range(n):
+                            X[r, p] = Xa[r, jv]
+                        continue
+                    if Pn != jv:
+                        for r in range(n):
+                            Xa[r, Pn] = Xa[r, jv]
+                            Ya[r, Pn] = Ya[r, jv]
+                            gama[r, Pn] = gama[r, jv]
+                        for e in range(E):
+                            EAa[e, Pn] = EAa[e, jv]
+                            acta[e, Pn] = acta[e, jv]
+                            cva[e, Pn] = cva[e, jv]
+                        kpa[0, Pn] = kpa[0, jv]
+                        kpa[1, Pn] = kpa[1, jv]
+                        bta[Pn] = bta[jv]
+                    live[Pn] = p
+                    Pn += 1
                 Pa = Pn
             if Pa > 0:  # drop the variants that did not converge (their values stay finite: 0)
                 for jv in range(Pa):

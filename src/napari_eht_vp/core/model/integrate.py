@@ -560,7 +560,7 @@ def linearised_runs(network: Network, states: dict, variants: list, exact: bool 
         remap[used] = np.arange(len(used))
         part = np.zeros((T, M, 2, g.size))
         ok_part = np.ones(g.size, bool)
-        stats = np.zeros(1, np.int64)
+        stats = np.zeros(2, np.int64)
         c = np.ascontiguousarray
         if used:  # (S, E, len(used)), C order
             dact = np.take(np.moveaxis(dact_g, 0, -1), used, axis=2)
@@ -573,7 +573,7 @@ def linearised_runs(network: Network, states: dict, variants: list, exact: bool 
                          _XTOL_UM if exact else 0.0, _MAX_ITER, ok_part, stats)
         parts[cols.start] = part
         col_ok[cols] = ok_part
-        n_iter.append(int(stats[0]))
+        n_iter.append((int(stats[0]), int(stats[1])))
         return ok
 
     # a few variants: one call (each call factorises once per step)
@@ -590,7 +590,7 @@ def linearised_runs(network: Network, states: dict, variants: list, exact: bool 
         return out
     t = states["t"]
     info = {"integrator": "implicit", "backend": "numba", "linearised": not exact, "from_tangent": True,
-            "newton_iterations": sum(n_iter)}
+            "newton_iterations": sum(i for i, _ in n_iter), "newton_column_iterations": sum(c for _, c in n_iter)}
     starts = sorted(parts)
     for v, q in enumerate(keep):
         if q is None or not col_ok[q]:
