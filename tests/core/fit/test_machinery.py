@@ -261,3 +261,33 @@ def test_refined_network_splits_bands_and_keeps_the_ends():
     holed = Network.from_grid(coarse.positions_um[1:], coarse.row[1:], coarse.col[1:], axis_yx=coarse.axis_yx,
                               pillar_left_um=coarse.pillar_left_um, pillar_right_um=coarse.pillar_right_um)
     assert refined_network(holed) is None
+
+
+def test_the_fit_takes_no_jacobian_twice_at_its_solution(monkeypatch):
+    """The covariance at the solution uses the Jacobian the optimiser took there (same numbers
+    as recomputing it): every Jacobian a fit computes is at a different point."""
+    from napari_eht_vp.core.fit import optimiser
+
+    t = np.arange(200) / 100.0
+    model = _Linear(t, 5)
+    pred = model({"a": 2.0, "b": -1.0})
+    disp = pred.disp_um + np.random.default_rng(0).normal(0, 0.1, pred.disp_um.shape)
+    prob = FitProblem.from_measured(_measured(disp, t), model, heldout="none")
+    free = [FreeParam("a", -10, 10, "lin", 1e-3), FreeParam("b", -10, 10, "lin", 1e-3)]
+    points = []
+    computed = optimiser.Objective._jac
+
+    def counting(self, x, f0=None):
+        points.append(np.array(x, float))
+        return computed(self, x, f0)
+
+    monkeypatch.setattr(optimiser.Objective, "_jac", counting)
+    fit = least_squares_fit(prob, free, {"a": 0.5, "b": 0.5})
+    assert len(points) >= 2
+    assert all(not np.array_equal(p, q) for i, p in enumerate(points) for q in points[:i])
+    x = np.array([fit.values["a"], fit.values["b"]])
+    np.testing.assert_array_equal(points[-1], x)  # the last one at the solution, used for σ
+    monkeypatch.setattr(optimiser.Objective, "_jac", computed)
+    obj = optimiser.Objective(prob, free, fit.values)
+    J = obj.jac(x)
+    np.testing.assert_allclose(fit.jac, J, rtol=0, atol=0)

@@ -176,8 +176,18 @@ class Objective:
 
     def jac(self, x, f0=None):
         """Forward differences; the stepped points' predictions by
-        :meth:`~.problem.FitProblem.predict_near` (or runs on threads, :meth:`~.problem.FitProblem.predict_many`)."""
+        :meth:`~.problem.FitProblem.predict_near` (or runs on threads, :meth:`~.problem.FitProblem.predict_many`).
+        The last Jacobian is kept: asked again at the same ``x`` (the fit's covariance at the
+        optimiser's solution, where the optimiser took its last one) it is not recomputed."""
         x = np.asarray(x, float)
+        last = getattr(self, "_last_jac", None)
+        if last is not None and last[0].shape == x.shape and np.array_equal(last[0], x):
+            return last[1].copy()
+        J = self._jac(x, f0)
+        self._last_jac = (x.copy(), J.copy())
+        return J
+
+    def _jac(self, x, f0=None):
         if f0 is None:
             f0 = self.fun(x)
         J = np.empty((f0.size, x.size))
