@@ -99,7 +99,9 @@ def layout_values(values: dict, prefix: str, null: float) -> dict:
         if parsed is None:
             continue
         R, C, i, j = parsed
-        table = out.setdefault((R, C), np.full((R, C), float(null)))
+        table = out.get((R, C))
+        if table is None:
+            table = out[(R, C)] = np.full((R, C), float(null))
         table[i, j] = float(v)
     return out
 

@@ -562,8 +562,9 @@ def linearised_runs(network: Network, states: dict, variants: list, exact: bool 
         ok_part = np.ones(g.size, bool)
         stats = np.zeros(2, np.int64)
         c = np.ascontiguousarray
-        if used:  # (S, E, len(used)), C order
-            dact = np.take(np.moveaxis(dact_g, 0, -1), used, axis=2)
+        if used:  # (S, E, len(used)), C order (a slice's timing variants are consecutive blocks)
+            block = dact_g[used[0]:used[-1] + 1] if used[-1] - used[0] + 1 == len(used) else dact_g[used]
+            dact = np.ascontiguousarray(block.transpose(1, 2, 0))
         else:  # not read (no column has a timing change): a placeholder of the same type as ever
             dact = np.zeros((steps.size, E, max(n_gen, 1)))[:, :, :1]
         ok = tangent_run(steps, states["U_all"], *states["kargs"][1:], states["order"], states["dof0"], states["bw"],
