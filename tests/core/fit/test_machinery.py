@@ -291,3 +291,19 @@ def test_the_fit_takes_no_jacobian_twice_at_its_solution(monkeypatch):
     obj = optimiser.Objective(prob, free, fit.values)
     J = obj.jac(x)
     np.testing.assert_allclose(fit.jac, J, rtol=0, atol=0)
+
+
+def test_context_scales_follow_the_measured_data():
+    """The data's scales in FitProblem.context are computed once, and again when an array of
+    the measured data is replaced."""
+    t = np.arange(200) / 100.0
+    model = _Linear(t, 5)
+    pred = model({"a": 2.0, "b": -1.0})
+    prob = FitProblem.from_measured(_measured(pred.disp_um.copy(), t), model, heldout="none")
+    c1 = prob.context({"E_kPa": 12.0})
+    assert c1["E_kPa"] == 12.0 and c1["peak_disp_um"] == pytest.approx(prob.measured.peak_disp_um())
+    assert prob.context({})["peak_disp_um"] == c1["peak_disp_um"] and prob.context({})["E_kPa"] == 10.0
+    prob.measured.disp_um = 3.0 * prob.measured.disp_um
+    c2 = prob.context({})
+    assert c2["peak_disp_um"] == pytest.approx(3.0 * c1["peak_disp_um"])
+    assert c2["peak_strain"] == pytest.approx(max(3.0 * c1["peak_strain"], 1e-3))

@@ -759,7 +759,20 @@ class FitProblem:
 
     def context(self, values: dict) -> dict:
         """Scales for effect finite-difference steps (see :mod:`.library`)."""
+        d = self._data_scales()
+        return {"peak_strain": d["peak_strain"], "E_kPa": values.get("E_kPa", 10.0),
+                "rise_s": values.get("rise_s", 0.06), "peak_disp_um": d["peak_disp_um"],
+                "duration_s": d["duration_s"], "length_um": d["length_um"], "effect_config": self.effect_config}
+
+    def _data_scales(self) -> dict:
+        """The measured data's scales in :meth:`context` (peak strain and displacement, duration,
+        length), computed once per set of measured arrays (replacing an array recomputes them;
+        the arrays are not changed in place)."""
         m = self.measured
+        key = (id(m), id(m.disp_um), id(m.rest_um), id(m.axis_yx), id(m.time_s))
+        hit = getattr(self, "_scales", None)
+        if hit is not None and hit[0] == key:
+            return hit[1]
         ax = m.rest_um @ m.axis_yx
         length = float(np.ptp(ax)) if m.n_nodes > 1 else 1000.0
         d_ax = m.disp_um @ m.axis_yx
@@ -767,9 +780,8 @@ class FitProblem:
         if m.n_nodes > 1 and length > 0:
             lo, hi = np.argmin(ax), np.argmax(ax)
             strain = float(np.max(np.abs(d_ax[:, hi] - d_ax[:, lo])) / length)
-        return {
-            "peak_strain": max(strain, 1e-3), "E_kPa": values.get("E_kPa", 10.0),
-            "rise_s": values.get("rise_s", 0.06), "peak_disp_um": m.peak_disp_um(),
-            "duration_s": float(m.time_s[-1] - m.time_s[0]) if m.n_frames > 1 else 1.0,
-            "length_um": max(length, 1.0), "effect_config": self.effect_config,
-        }
+        scales = {"peak_strain": max(strain, 1e-3), "peak_disp_um": m.peak_disp_um(),
+                  "duration_s": float(m.time_s[-1] - m.time_s[0]) if m.n_frames > 1 else 1.0,
+                  "length_um": max(length, 1.0)}
+        self._scales = (key, scales)
+        return scales
