@@ -154,18 +154,20 @@ class _StepRefits:
         score = scores[0] if len(scores) == 1 else scores
         return refit_with(problem, current, score, dopt, linear_values=linear_values, fit_options=fopt, E_hold=E_ref)
 
-    def _job(self, scores, linear_values=None, queue=True) -> Future:
+    def _job(self, scores, linear_values=None, queue=True) -> tuple[Future | None, bool]:
+        """(the refit's job, whether the caller is to compute it): an existing job, else one
+        queued on the pool (``queue``), else an empty one the caller fills; (None, False) when
+        there is no pool to queue on (the refit is then computed when it is asked for)."""
         key = tuple(s.effect for s in scores)
         with self._lock:
             job = self._jobs.get(key)
-            if job is None:
-                if self._ex is not None and queue:
-                    job = self._ex.submit(self._run, scores, linear_values)
-                else:  # computed by the thread that asks for it
-                    job = Future()
-                    job.pending = (scores, linear_values)
-                self._jobs[key] = job
-        return job
+            if job is not None:
+                return job, False
+            if queue and self._ex is None:
+                return None, False
+            job = self._ex.submit(self._run, scores, linear_values) if queue else Future()
+            self._jobs[key] = job
+            return job, not queue
 
     def ahead(self, scores, linear_values=None) -> None:
         """Queue the refit with ``scores`` (one score or a pair), which the step will ask for."""
@@ -186,16 +188,14 @@ class _StepRefits:
                 except RuntimeError:  # the step is over (the pool shut down)
                     return
 
-        self._job(list(scores)).add_done_callback(queue_next)
+        self._job(list(scores))[0].add_done_callback(queue_next)
 
     def get(self, scores, linear_values=None):
         """The refit with ``scores`` (one score or a pair): waits for it, or computes it here."""
-        job = self._job(list(scores), linear_values, queue=False)
-        pending = getattr(job, "pending", None)
-        if pending is not None and not job.done():
-            job.pending = None
+        job, mine = self._job(list(scores), linear_values, queue=False)
+        if mine:
             try:
-                job.set_result(self._run(*pending))
+                job.set_result(self._run(list(scores), linear_values))
             except BaseException as exc:
                 job.set_exception(exc)
         return job.result()
@@ -211,18 +211,18 @@ def _E_reference(fit: FitResult, fopt: FitOptions, what: str) -> tuple | None:
     return E, f"where {what} determined it ({E:.3g} ± {sE:.2g} kPa)"
 
 
-def _step_refits(problem, current, pool: _StepRefits, eligible, deferred, room, dopt, say):
+def _step_refits(problem, current, jobs: _StepRefits, eligible, deferred, room, dopt, say):
     """A step's refits (see :func:`run_loop`): the best ``n_refit`` candidates alone, pairs of the
     best ``n_joint`` that the joint gate passes, a pair member alone where an accepted pair must
     earn it, and a deferred field when its linear counterpart is not accepted. Refits the step
-    will need are queued on ``pool`` first; the decisions are taken in this order."""
+    will need are queued on ``jobs`` first; the decisions are taken in this order."""
     singles_first = eligible[: dopt.n_refit]
     for s in singles_first:
-        pool.ahead([s])
+        jobs.ahead([s])
     for s in deferred:  # the linear counterpart first; its field once it is known not accepted
         lin = next(x for x in eligible if x.effect == FIT_EFFECTS[s.effect].refines)
-        pool.ahead([lin])
-        pool.after([lin], lambda r, s=s: [] if r.accepted else [[s]])
+        jobs.ahead([lin])
+        jobs.after([lin], lambda r, s=s: [] if r.accepted else [[s]])
     gates, passed = [], []
     if room >= 2:
         pool_j = eligible[: dopt.n_joint]
@@ -233,18 +233,18 @@ def _step_refits(problem, current, pool: _StepRefits, eligible, deferred, room, 
                 gates.append({"effects": [x.effect for x in pair], "refitted": ok, "why": why})
                 if ok:
                     passed.append((pair, lin))
-                    pool.ahead(pair, lin)
+                    jobs.ahead(pair, lin)
                     # an accepted pair is first compared with its second member alone
-                    pool.after(pair, lambda r, pair=pair: [[pair[1]]] if r.accepted else [])
+                    jobs.after(pair, lambda r, pair=pair: [[pair[1]]] if r.accepted else [])
     refits = []
     for s in singles_first:
         say(f"refitting with {s.effect}")
-        refits.append(pool.get([s]))
+        refits.append(jobs.get([s]))
     singles = {r.effect: r for r in refits}
     joint = []
     for pair, lin in passed:
         say(f"refitting with {pair[0].effect} + {pair[1].effect} jointly")
-        joint.append(pool.get(pair, lin))
+        joint.append(jobs.get(pair, lin))
     for r in joint:  # a joint refit must earn each of its effects against the other alone
         if not r.accepted:
             continue
@@ -253,7 +253,7 @@ def _step_refits(problem, current, pool: _StepRefits, eligible, deferred, room, 
             if other[0] not in singles:
                 sc = next(x for x in eligible if x.effect == other[0])
                 say(f"refitting with {sc.effect}")
-                singles[sc.effect] = pool.get([sc])
+                singles[sc.effect] = jobs.get([sc])
                 refits.append(singles[sc.effect])
             ok, why = better_than(problem, r, singles[other[0]], dopt)
             if not ok:
@@ -276,13 +276,13 @@ def _step_refits(problem, current, pool: _StepRefits, eligible, deferred, room, 
         lr = singles.get(lin)
         if lr is None:  # the cheap candidate first, even when it ranked below n_refit
             say(f"refitting with {lin} (before {s.effect}, which refines it)")
-            lr = singles[lin] = pool.get([next(x for x in eligible if x.effect == lin)])
+            lr = singles[lin] = jobs.get([next(x for x in eligible if x.effect == lin)])
             refits.append(lr)
         if lr.accepted:
             s.note = (s.note + "; " if s.note else "") + f"refines {lin}: refitted once {lin} is in the model"
             continue
         say(f"refitting with {s.effect} ({lin} alone was not accepted)")
-        refits.append(pool.get([s]))
+        refits.append(jobs.get([s]))
     return refits, gates
 
 

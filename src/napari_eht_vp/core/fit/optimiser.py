@@ -158,6 +158,7 @@ class Objective:
         self.lb = np.asarray(lo, float)
         self.ub = np.asarray(hi, float)
         self.steps = np.asarray([p.step for p in self.free], float)
+        self._last_jac = None  # (x, J) of the last Jacobian
 
     def values(self, x) -> dict:
         v = dict(self.base_values)
@@ -180,7 +181,7 @@ class Objective:
         The last Jacobian is kept: asked again at the same ``x`` (the fit's covariance at the
         optimiser's solution, where the optimiser took its last one) it is not recomputed."""
         x = np.asarray(x, float)
-        last = getattr(self, "_last_jac", None)
+        last = self._last_jac
         if last is not None and last[0].shape == x.shape and np.array_equal(last[0], x):
             return last[1].copy()
         J = self._jac(x, f0)

@@ -521,8 +521,9 @@ class FitProblem:
     (1 = pure noise weighting; see :class:`~.options.FitOptions` ``force_weight``).
     ``penalties``: prior/regularisation residuals (:meth:`penalty_residual`). ``train_nodes``:
     bool (N,) nodes whose displacements enter the training residual (None = all; see
-    :meth:`with_heldout_nodes`). ``workers``: threads for the Jacobian's simulations and for the
-    refits of a loop step (None = the machine's cores). ``n_calls`` counts the model calls of all
+    :meth:`with_heldout_nodes`). ``workers``: threads for the Jacobian's simulations and for fits
+    run side by side (:meth:`concurrency`; None = the machine's cores for the simulations, one
+    more for the fits). ``n_calls`` counts the model calls of all
     threads; :meth:`calls_here` those of the calling thread (a fit's own count while other fits
     run beside it).
     ``effect_config``: per-recording configuration of effects chosen by ``FitEffect.prepare``
@@ -552,6 +553,7 @@ class FitProblem:
     def __post_init__(self):
         self._local = threading.local()  # per thread: the last prediction, the thread's call count
         self._count_lock = threading.Lock()
+        self._scales = None  # (the measured arrays, their scales) of :meth:`_data_scales`
 
     def _count(self, n: int = 1) -> None:
         with self._count_lock:
@@ -769,9 +771,9 @@ class FitProblem:
         length), computed once per set of measured arrays (replacing an array recomputes them;
         the arrays are not changed in place)."""
         m = self.measured
-        key = (id(m), id(m.disp_um), id(m.rest_um), id(m.axis_yx), id(m.time_s))
-        hit = getattr(self, "_scales", None)
-        if hit is not None and hit[0] == key:
+        arrays = (m, m.disp_um, m.rest_um, m.axis_yx, m.time_s)  # held: compared by identity
+        hit = self._scales
+        if hit is not None and all(a is b for a, b in zip(hit[0], arrays)):
             return hit[1]
         ax = m.rest_um @ m.axis_yx
         length = float(np.ptp(ax)) if m.n_nodes > 1 else 1000.0
@@ -783,5 +785,5 @@ class FitProblem:
         scales = {"peak_strain": max(strain, 1e-3), "peak_disp_um": m.peak_disp_um(),
                   "duration_s": float(m.time_s[-1] - m.time_s[0]) if m.n_frames > 1 else 1.0,
                   "length_um": max(length, 1.0)}
-        self._scales = (key, scales)
+        self._scales = (arrays, scales)
         return scales

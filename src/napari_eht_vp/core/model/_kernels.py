@@ -436,8 +436,6 @@ def tangent_run(steps, U_all, act, active_idx, d0, ei, ej, L0, EA, beta, c, gamm
     ndp = np.zeros(P)
     nup = np.zeros(P)
     # the variants' own arrays (Newton iterations of the exact mode)
-    actv = np.zeros((E, P))
-    Y = np.zeros((n, P))
     Xl = np.zeros((n, P))
     Cn = np.zeros((n, P))
     EAv = np.empty((E, P))
@@ -609,20 +607,6 @@ def tangent_run(steps, U_all, act, active_idx, d0, ei, ej, L0, EA, beta, c, gamm
                 for p in range(P):
                     Xl[r, p] = X[r, p]
                     X[r, p] += Cn[r, p]
-            # the variants' active tension at this step, and their velocity numerators U − Z
-            for e in range(E):
-                te = tens[s + 1, e]
-                for p in range(P):
-                    actv[e, p] = act_full[e] + te * darea[e, p]
-                for p in range(P):
-                    if gen[p] >= 0:
-                        actv[e, p] += dact[s + 1, e, gen[p]]
-            for m in range(M):
-                for k in range(2):
-                    r = dof0[m] + k
-                    base = Unew[m, k] - Z[m, k]
-                    for p in range(P):
-                        Y[r, p] = base - dZ[r, p]
             # each variant iterates until its own test passes, as its run would (the others do not
             # change it: a variant's result does not depend on which variants share the call); the
             # variants still iterating are kept side by side in the ...a arrays (contiguous, the
@@ -636,13 +620,22 @@ def tangent_run(steps, U_all, act, active_idx, d0, ei, ej, L0, EA, beta, c, gamm
                 for jv in range(Pa):
                     p = live[jv]
                     Xa[r, jv] = X[r, p]
-                    Ya[r, jv] = Y[r, p]
                     gama[r, jv] = gamv[r, p]
-            for e in range(E):
+            for m in range(M):  # the live variants' velocity numerators U − Z
+                for k in range(2):
+                    r = dof0[m] + k
+                    base = Unew[m, k] - Z[m, k]
+                    for jv in range(Pa):
+                        Ya[r, jv] = base - dZ[r, live[jv]]
+            for e in range(E):  # and their active tension at this step
+                te = tens[s + 1, e]
                 for jv in range(Pa):
                     p = live[jv]
+                    av = act_full[e] + te * darea[e, p]
+                    if gen[p] >= 0:
+                        av += dact[s + 1, e, gen[p]]
+                    acta[e, jv] = av
                     EAa[e, jv] = EAv[e, p]
-                    acta[e, jv] = actv[e, p]
                     cva[e, jv] = cv[e, p]
             for jv in range(Pa):
                 p = live[jv]
